@@ -1,0 +1,26 @@
+# The two commands of the quickstart. Each one sets everything up first (idempotent).
+.PHONY: setup demo test lock bench clean-demo
+
+PY := .venv/bin/python
+
+setup:
+	@bash scripts/bootstrap.sh
+
+## Build a small dataset end to end from sample videos, validate it, write a Rerun recording.
+demo: setup
+	@$(PY) -m uniskill_data.demo
+
+## Run the test suite.
+test: setup
+	@$(PY) -m pytest -q
+
+## Re-resolve requirements.lock from pyproject.toml (needs network to PyPI).
+lock:
+	uv pip compile pyproject.toml --extra dev --python-version 3.12 --python-platform x86_64-manylinux_2_28 \
+	  --override overrides.txt --generate-hashes --no-header -o requirements.lock
+
+bench: setup
+	@$(PY) bench/build_throughput.py
+
+clean-demo:
+	rm -rf demo_out

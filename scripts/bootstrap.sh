@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# Set up everything `make demo` and `make test` need, idempotently, on a fresh machine:
+#   1. Debian packages (Mesa EGL/OSMesa for headless MuJoCo rendering), only when missing;
+#   2. a Python 3.12 interpreter (pyenv's, or the system's);
+#   3. a virtualenv kept OUTSIDE the clone, keyed by the hash of the lock file, so every clone
+#      on this machine (CI included) reuses it; `.venv` in the repo root links to it;
+#   4. the locked dependencies (requirements.lock, exact versions and hashes) and this package.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+log() { printf '[bootstrap] %s\n' "$*" >&2; }
+
+# --- 1. Debian packages -------------------------------------------------------------------
+need_debs=()
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || need_debs+=("$pkg")
+done
+if [ ${#need_debs[@]} -gt 0 ]; then
+  if command -v apt-get >/dev/null 2>&1; then
+    SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+    log "installing Debian packages: ${need_debs[*]}"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_debs[@]}" >/dev/null
+  else
+    log "warning: no apt-get; make sure these are installed: ${need_debs[*]}"
+  fi
+fi
+
+# --- 2. Python 3.12 -----------------------------------------------------------------------
+find_python() {
+  local c
+  for c in "${UNISKILL_PYTHON:-}" "$HOME/.pyenv/versions/3.12.1/bin/python3.12" \
+           $(ls -d "$HOME"/.pyenv/versions/3.12.*/bin/python3.12 2>/dev/null | sort -V -r) \
+           "$(command -v python3.12 2>/dev/null || true)"; do
+    [ -n "$c" ] && [ -x "$c" ] && "$c" -c 'import sys; assert sys.version_info[:2] == (3, 12)' 2>/dev/null \
+      && { echo "$c"; return 0; }
+  done
+  if command -v pyenv >/dev/null 2>&1; then
+    log "installing Python 3.12 with pyenv"
+    pyenv install -s 3.12.1 >&2 && echo "$HOME/.pyenv/versions/3.12.1/bin/python3.12" && return 0
+  fi
+  return 1
+}
+PY=$(find_python) || { log "error: Python 3.12 not found. Install it (pyenv install 3.12.1, or apt/python.org) or set UNISKILL_PYTHON=/path/to/python3.12"; exit 1; }
+
+# --- 3. The virtualenv outside the clone --------------------------------------------------
+HASH=$(cat requirements.lock overrides.txt | sha256sum | cut -c1-16)
+ROOT=${UNISKILL_VENV_ROOT:-$HOME/.cache/uniskill-data/venvs}
+VENV="$ROOT/py312-$HASH"
+STAMP="$VENV/.uniskill-locked"
+mkdir -p "$ROOT"
+
+if [ ! -f "$STAMP" ]; then
+  # Build under a temporary name and rename when complete, so a killed install never leaves
+  # a venv that looks ready. (A venv is not relocatable, so the final path is fixed up front
+  # and guarded by a lock instead.)
+  exec 9>"$VENV.lock"
+  flock 9
+  if [ ! -f "$STAMP" ]; then
+    log "creating virtualenv $VENV (first run on this machine: torch alone is ~3.5 GB, a few minutes)"
+    rm -rf "$VENV"
+    "$PY" -m venv "$VENV"
+    "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-cache-dir "uv==0.13.14"
+    "$VENV/bin/uv" pip sync --python "$VENV/bin/python" --require-hashes requirements.lock
+    touch "$STAMP"
+  fi
+  flock -u 9
+fi
+
+# The package itself, editable, pointing at THIS clone (cheap; re-run every time so a venv
+# shared between clones always runs the code of the clone that invoked make).
+"$VENV/bin/uv" pip install -q --python "$VENV/bin/python" --no-deps -e . >&2
+
+ln -sfn "$VENV" .venv
+log "ready: .venv -> $VENV"

@@ -1,0 +1,60 @@
+"""The per-episode work unit, shared by every engine: open the episode, draw pairs, decode and
+encode its frames. Any failure of one episode becomes a skip record, never a failed build."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from uniskill_data.config import PipelineConfig
+from uniskill_data.errors import SourceError
+from uniskill_data.shards.sample import EpisodeSample
+from uniskill_data.sources import Source, source_class
+from uniskill_data.sources.base import EpisodeRef
+from uniskill_data.stages.encode import EncodeEpisode
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class UnitResult:
+    unit: int
+    source_index: int
+    sample: EpisodeSample | None = None
+    skip: dict | None = None  # SkipEntry fields
+
+
+def make_sources(cfg: PipelineConfig) -> list[Source]:
+    return [source_class(o.kind)(o, i) for i, o in enumerate(cfg.sources)]
+
+
+def episode_key(unit: int) -> str:
+    """The WebDataset ``__key__`` of the unit-th episode (no dots: WebDataset splits on them)."""
+    return f"e{unit:08d}"
+
+
+class EpisodeTask:
+    def __init__(self, cfg: PipelineConfig):
+        self.sources = make_sources(cfg)
+        self.encoders = [
+            EncodeEpisode(cfg.frames, cfg.pairs_for(o), kind=o.kind) for o in cfg.sources
+        ]
+
+    @classmethod
+    def from_pipeline(cls, pipeline: dict) -> EpisodeTask:
+        return cls(PipelineConfig.model_validate(pipeline))
+
+    def __call__(self, unit: int, ref: EpisodeRef) -> UnitResult:
+        source = self.sources[ref.source_index]
+        try:
+            episode = source.open_episode(ref)
+            sample = self.encoders[ref.source_index](episode, episode_key(unit))
+            return UnitResult(unit, ref.source_index, sample=sample)
+        except SourceError as exc:
+            reason = exc.reason
+        except Exception as exc:  # a decoder or library failure on one bad input must not stop the build
+            log.debug("unexpected error on %s", ref, exc_info=True)
+            reason = f"{type(exc).__name__}: {exc}"
+        return UnitResult(
+            unit, ref.source_index, skip={"source": source.label, "path": ref.path, "episode": ref.key, "reason": reason}
+        )

@@ -1,0 +1,36 @@
+"""``uniskill-data inspect DIR --save FILE.rrd [--limit N] [--spawn | --serve]``"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("inspect", help="show a built dataset in Rerun (episodes, pairs, k, metadata)")
+    p.add_argument("dataset", help="dataset directory")
+    p.add_argument("--save", metavar="FILE.rrd", help="write a Rerun recording to this file")
+    p.add_argument("--limit", type=int, default=20, help="log at most N episodes (default 20; 0 = all)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--spawn", action="store_true", help="open a local Rerun viewer")
+    g.add_argument("--serve", action="store_true", help="serve over gRPC for a remote viewer (Ctrl-C to stop)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from uniskill_data.errors import UniskillError
+    from uniskill_data.viz.rerun_export import export
+
+    if not (args.save or args.spawn or args.serve):
+        raise UniskillError("inspect needs --save FILE.rrd, --spawn or --serve")
+    counts = export(args.dataset, args.save, limit=args.limit or None, spawn=args.spawn, serve=args.serve)
+    where = f" to {args.save}" if args.save else ""
+    print(f"logged {counts['episodes']} episodes and {counts['pairs']} pairs{where}")
+    if args.serve:
+        print(f"serving at {counts['url']}  (open it with: rerun {counts['url']}); Ctrl-C to stop")
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+    return 0

@@ -1,0 +1,215 @@
+"""The pipeline schema: typed, frozen, validated once. An unknown or bad key fails with an error
+that names it (e.g. ``pairs.per_episod: unknown key``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from uniskill_data.errors import ConfigError
+from uniskill_data.sources import SourceOptions, source_class
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PairsConfig(_Strict):
+    """How frame pairs (t, t+k) are drawn from each episode.
+
+    Exactly one of ``per_episode``, ``stride`` and ``sliding`` chooses the anchors; with none,
+    ``per_episode: 8``. k is given in seconds (``k_seconds``: a range or one value) and turned
+    into a frame offset with the episode's real timestamps, or directly in frames (``k_frames``).
+    """
+
+    k_seconds: tuple[float, float] | float = Field(
+        default=(1.0, 2.0), description="k in seconds: [min, max] drawn uniformly, or one value."
+    )
+    k_frames: int | None = Field(default=None, ge=1, description="Fixed k in frames; overrides k_seconds.")
+    per_episode: int | None = Field(default=None, ge=1, description="Draw N random pairs per episode.")
+    stride: int | None = Field(default=None, ge=1, description="One anchor every S frames, k drawn per anchor.")
+    sliding: bool = Field(default=False, description="Every frame t paired with min(t+k, last) (inference pairs).")
+    skip_front: float = Field(default=0.0, ge=0.0, lt=1.0, description="Never anchor in this leading fraction.")
+    seed: int = Field(default=0, description="Seed for pair draws (and for nothing else).")
+
+    @field_validator("k_seconds", mode="before")
+    @classmethod
+    def _range(cls, v: Any) -> Any:
+        if isinstance(v, list | tuple):
+            if len(v) != 2:
+                raise ValueError("give [min, max] or a single number")
+            if not (0 < float(v[0]) <= float(v[1])):
+                raise ValueError(f"need 0 < min <= max, got {list(v)}")
+            return (float(v[0]), float(v[1]))
+        if float(v) <= 0:
+            raise ValueError(f"must be positive, got {v}")
+        return float(v)
+
+    @model_validator(mode="after")
+    def _one_anchor_mode(self) -> PairsConfig:
+        chosen = [n for n in ("per_episode", "stride") if getattr(self, n) is not None] + (
+            ["sliding"] if self.sliding else []
+        )
+        if len(chosen) > 1 and not (self.sliding and chosen == ["stride", "sliding"]):
+            raise ValueError(f"choose one of per_episode, stride, sliding (got {', '.join(chosen)})")
+        if self.sliding and self.k_frames is None and isinstance(self.k_seconds, tuple) and (
+            self.k_seconds[0] != self.k_seconds[1]
+        ):
+            raise ValueError("sliding pairs need one k: set pairs.k_seconds to one number or pairs.k_frames")
+        return self
+
+    @property
+    def mode(self) -> Literal["per_episode", "stride", "sliding"]:
+        if self.sliding:
+            return "sliding"
+        return "stride" if self.stride is not None else "per_episode"
+
+    @property
+    def k_range(self) -> tuple[float, float]:
+        k = self.k_seconds
+        return k if isinstance(k, tuple) else (k, k)
+
+    @property
+    def n_per_episode(self) -> int:
+        return self.per_episode if self.per_episode is not None else 8
+
+
+class FramesConfig(_Strict):
+    """How stored frames are sized and encoded.
+
+    ``aspect`` defaults to ``squash`` (resize both sides to ``size``, ignoring aspect ratio): it is
+    what the official UniSkill code does, so models pretrained with it see the same geometry.
+    ``center_crop`` keeps geometry by cropping the long side; ``pad`` letterboxes with black.
+    """
+
+    size: int = Field(default=256, ge=8, le=4096)
+    aspect: Literal["squash", "center_crop", "pad"] = "squash"
+    format: Literal["jpg", "png"] = Field(default="jpg", description="jpg (lossy, small) or png (lossless).")
+    quality: int = Field(default=90, ge=1, le=100, description="JPEG quality.")
+
+
+class ShardsConfig(_Strict):
+    max_bytes: int = Field(
+        default=256 * 1024 * 1024, ge=1024, description="Roll over to a new shard after this many bytes."
+    )
+
+
+class PipelineConfig(_Strict):
+    """A whole pipeline file."""
+
+    sources: list[SourceOptions] = Field(min_length=1)
+    pairs: PairsConfig = PairsConfig()
+    frames: FramesConfig = FramesConfig()
+    shards: ShardsConfig = ShardsConfig()
+
+    @field_validator("sources", mode="before")
+    @classmethod
+    def _typed_sources(cls, raw: Any) -> Any:
+        # Each entry is validated by its own format's Options model, chosen by `kind`.
+        if not isinstance(raw, list):
+            raise ValueError("must be a list of {kind, path, embodiment, ...}")
+        typed = []
+        for i, entry in enumerate(raw):
+            if isinstance(entry, SourceOptions):
+                typed.append(entry)
+                continue
+            if not isinstance(entry, dict) or "kind" not in entry:
+                raise ValueError(f"sources[{i}] needs a `kind`")
+            try:
+                options_cls = source_class(entry["kind"]).Options
+            except ConfigError as exc:
+                raise ValueError(f"sources[{i}].kind: {exc}") from None
+            try:
+                typed.append(options_cls.model_validate(entry))
+            except ValidationError as exc:
+                raise ValueError(f"sources[{i}] ({entry['kind']}): " + _describe(exc, prefix="")) from None
+        labels = [s.label for s in typed]
+        dupes = sorted({x for x in labels if labels.count(x) > 1})
+        if dupes:
+            raise ValueError(f"source names must be unique; repeated: {dupes} (set `name:` on each)")
+        return typed
+
+    @model_validator(mode="after")
+    def _source_pairs(self) -> PipelineConfig:
+        for i, src in enumerate(self.sources):
+            try:
+                self.pairs_for(src)
+            except ValidationError as exc:
+                raise ValueError(_describe(exc, prefix=f"sources[{i}].pairs.")) from None
+        return self
+
+    def pairs_for(self, source: SourceOptions) -> PairsConfig:
+        """The pair settings of one source: the pipeline's, with the source's overrides."""
+        if not source.pairs:
+            return self.pairs
+        merged = {**self.pairs.model_dump(exclude_unset=True), **source.pairs}
+        if any(k in source.pairs for k in ("per_episode", "stride", "sliding")):
+            for k in ("per_episode", "stride", "sliding"):  # a source's anchor mode replaces the global one
+                if k not in source.pairs:
+                    merged.pop(k, None)
+        return PairsConfig.model_validate(merged)
+
+    def resolved(self) -> dict[str, Any]:
+        """The full pipeline with every default filled in, as JSON-able data."""
+        return self.model_dump(mode="json", serialize_as_any=True)
+
+
+def _describe(exc: ValidationError, prefix: str = "") -> str:
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+        parts.append(f"{prefix}{loc}: {msg}")
+    return "; ".join(parts)
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``--set key.path=value`` overrides (value parsed as YAML; list indices allowed)."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, raw = item.split("=", 1)
+        value = yaml.safe_load(raw)
+        node: Any = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            if isinstance(node, list):
+                node = node[int(part)]
+            else:
+                node = node.setdefault(part, {})
+        last = parts[-1]
+        if isinstance(node, list):
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return data
+
+
+def load_pipeline(path: str | Path | None = None, overrides: list[str] | None = None, data: dict | None = None) -> PipelineConfig:
+    """Read and validate a pipeline YAML file. Relative source paths resolve against the file's
+    directory, so recipes work from any working directory."""
+    if data is None:
+        p = Path(path)
+        try:
+            data = yaml.safe_load(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"pipeline file not found: {p}") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+        base = p.resolve().parent
+    else:
+        base = Path.cwd()
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a pipeline is a mapping with `sources:` and optional pairs/frames/shards")
+    data = apply_overrides(data, overrides or [])
+    for entry in data.get("sources") or []:
+        if isinstance(entry, dict) and isinstance(entry.get("path"), str):
+            src = Path(entry["path"]).expanduser()
+            entry["path"] = str(src if src.is_absolute() else (base / src).resolve())
+    try:
+        return PipelineConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{path or 'pipeline'}: " + _describe(exc)) from None

@@ -1,0 +1,56 @@
+"""The embedded engine: a bounded, ordered process pool on one machine.
+
+At most ``2 x workers`` episodes are in flight, so memory is bounded by the size of a few
+episodes, never by the dataset. Results come back in input order, which is what makes the
+output byte-identical for any ``--workers``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections import deque
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+
+from uniskill_data.build_task import EpisodeTask, UnitResult
+from uniskill_data.sources.base import EpisodeRef
+
+_TASK: EpisodeTask | None = None
+
+
+def _init_worker(pipeline: dict) -> None:
+    global _TASK
+    # One decoder thread pool per worker is plenty once every core runs a worker.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _TASK = EpisodeTask.from_pipeline(pipeline)
+
+
+def _run(item: tuple[int, EpisodeRef]) -> UnitResult:
+    return _TASK(*item)
+
+
+class EmbeddedEngine:
+    def __init__(self, workers: int | None = None):
+        self.workers = max(1, workers or os.cpu_count() or 1)
+
+    def map(self, pipeline: dict, units: Iterable[tuple[int, EpisodeRef]]) -> Iterator[UnitResult]:
+        if self.workers == 1:
+            task = EpisodeTask.from_pipeline(pipeline)
+            for item in units:
+                yield task(*item)
+            return
+        ctx = mp.get_context("spawn")  # no fork: PyAV/torch threads do not survive fork safely
+        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
+            window: deque = deque()
+            it = iter(units)
+            for item in it:
+                window.append(pool.submit(_run, item))
+                if len(window) >= 2 * self.workers:
+                    break
+            while window:
+                result = window.popleft().result()
+                nxt = next(it, None)
+                if nxt is not None:
+                    window.append(pool.submit(_run, nxt))
+                yield result

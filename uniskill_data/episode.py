@@ -1,0 +1,113 @@
+"""The data model every source produces and every stage consumes."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from uniskill_data.errors import SourceError
+
+# Frames are RGB uint8 arrays of shape (H, W, 3), in presentation order.
+FrameIter = Iterator[np.ndarray]
+
+
+@dataclass
+class Episode:
+    """One continuous recording from one camera.
+
+    ``timestamps`` are seconds from the first frame, one per frame, as the container or log
+    recorded them (never re-derived from a nominal rate), so 30000/1001 fps and variable frame
+    rate come out right. ``fps`` is the nominal rate: the source's declared rate, or the median
+    of the timestamp deltas when the format declares none.
+
+    ``frames`` is a zero-argument callable returning a fresh iterator over the frames, read
+    lazily and in order in a single sequential pass; it must yield exactly ``num_frames`` frames.
+    ``source_indices`` maps stored frame i to its index in the stream as recorded (identity by
+    default), so a source that drops frames still reports true source indices.
+    """
+
+    id: str
+    source: str
+    embodiment: str
+    camera: str
+    fps: float
+    timestamps: np.ndarray
+    frames: Callable[[], FrameIter]
+    path: str = ""
+    language: str | None = None
+    actions: np.ndarray | None = None
+    state: np.ndarray | None = None
+    source_indices: np.ndarray | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        ts = np.asarray(self.timestamps, dtype=np.float64)
+        if ts.ndim != 1:
+            raise SourceError(f"timestamps must be 1-D, got shape {ts.shape}", path=self.path, episode=self.id)
+        if len(ts) and not np.all(np.diff(ts) > 0):
+            bad = int(np.argmax(np.diff(ts) <= 0))
+            raise SourceError(
+                f"timestamps are not strictly increasing at frame {bad + 1} "
+                f"({ts[bad]:.6f} s then {ts[bad + 1]:.6f} s)",
+                path=self.path,
+                episode=self.id,
+            )
+        self.timestamps = ts
+        if self.source_indices is None:
+            self.source_indices = np.arange(len(ts), dtype=np.int64)
+        else:
+            self.source_indices = np.asarray(self.source_indices, dtype=np.int64)
+            if self.source_indices.shape != ts.shape:
+                raise SourceError(
+                    f"source_indices has {len(self.source_indices)} entries for {len(ts)} timestamps",
+                    path=self.path,
+                    episode=self.id,
+                )
+        if not (self.fps > 0 and np.isfinite(self.fps)):
+            raise SourceError(f"fps must be positive, got {self.fps}", path=self.path, episode=self.id)
+        for name in ("actions", "state"):
+            arr = getattr(self, name)
+            if arr is not None and len(arr) != len(ts):
+                raise SourceError(
+                    f"{name} has {len(arr)} rows but the episode has {len(ts)} frames",
+                    path=self.path,
+                    episode=self.id,
+                )
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.timestamps)
+
+    @property
+    def duration(self) -> float:
+        return float(self.timestamps[-1] - self.timestamps[0]) if self.num_frames else 0.0
+
+    def iter_frames(self) -> FrameIter:
+        """Frames in order; raises SourceError if the source yields a different count."""
+        n = 0
+        for frame in self.frames():
+            if n >= self.num_frames:
+                raise SourceError(
+                    f"decoder yielded more frames than the {self.num_frames} timestamps",
+                    path=self.path,
+                    episode=self.id,
+                )
+            yield frame
+            n += 1
+        if n != self.num_frames:
+            raise SourceError(
+                f"decoded {n} frames but the container lists {self.num_frames} (truncated or corrupt?)",
+                path=self.path,
+                episode=self.id,
+            )
+
+
+def fps_from_timestamps(ts: np.ndarray) -> float:
+    """Nominal rate from timestamps: 1 / median frame interval (robust to a held last frame)."""
+    ts = np.asarray(ts, dtype=np.float64)
+    if len(ts) < 2:
+        return 1.0
+    return float(1.0 / np.median(np.diff(ts)))

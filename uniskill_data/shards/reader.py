@@ -1,0 +1,84 @@
+"""Read episodes back from WebDataset shards, one sequential pass per shard."""
+
+from __future__ import annotations
+
+import io
+import json
+import tarfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from uniskill_data.errors import ShardError
+from uniskill_data.shards.layout import split_member
+
+
+@dataclass
+class StoredEpisode:
+    """An episode as read from a shard: metadata plus the encoded members."""
+
+    key: str
+    meta: dict
+    frames: list[bytes] = field(default_factory=list)
+    per_frame: dict[str, list[bytes]] = field(default_factory=dict)
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    shard: str = ""
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return np.asarray(self.meta["timestamps"], dtype=np.float64)
+
+
+def _finish(key: str, parts: dict[str, bytes], shard: str) -> StoredEpisode:
+    if "json" not in parts:
+        raise ShardError(f"shard {shard}: sample {key} has no {key}.json")
+    try:
+        meta = json.loads(parts.pop("json"))
+    except json.JSONDecodeError as exc:
+        raise ShardError(f"shard {shard}: sample {key}: {key}.json is not valid JSON: {exc}") from None
+    ep = StoredEpisode(key=key, meta=meta, shard=shard)
+    n = int(meta["num_frames"])
+    ext = meta["frame_format"]
+    try:
+        ep.frames = [parts.pop(f"{i:06d}.{ext}") for i in range(n)]
+    except KeyError as exc:
+        raise ShardError(f"shard {shard}: sample {key}: missing frame member {key}.{exc.args[0]}") from None
+    for part in list(parts):
+        if part.endswith(".npy"):
+            ep.arrays[part[:-4]] = np.load(io.BytesIO(parts.pop(part)), allow_pickle=False)
+    # Whatever is left is per-frame extras: "000012.depth.png" -> suffix "depth.png".
+    extras: dict[str, dict[int, bytes]] = {}
+    for part, blob in parts.items():
+        idx, _, suffix = part.partition(".")
+        if not idx.isdigit() or not suffix:
+            raise ShardError(f"shard {shard}: sample {key}: unexpected member {key}.{part}")
+        extras.setdefault(suffix, {})[int(idx)] = blob
+    for suffix, by_index in extras.items():
+        if len(by_index) != n:
+            raise ShardError(f"shard {shard}: sample {key}: {len(by_index)} {suffix} members for {n} frames")
+        ep.per_frame[suffix] = [by_index[i] for i in range(n)]
+    return ep
+
+
+def iter_shard(path: str | Path, name: str | None = None) -> Iterator[StoredEpisode]:
+    """Every episode of one shard, in order. Members of a sample are contiguous (the writer
+    guarantees it), so one streaming pass with O(episode) memory suffices."""
+    name = name or str(path)
+    key, parts = None, {}
+    try:
+        with tarfile.open(path, mode="r|") as tar:
+            for member in tar:
+                if not member.isfile():
+                    continue
+                k, part = split_member(member.name)
+                if k != key:
+                    if key is not None:
+                        yield _finish(key, parts, name)
+                    key, parts = k, {}
+                parts[part] = tar.extractfile(member).read()
+    except (tarfile.TarError, OSError, EOFError) as exc:
+        raise ShardError(f"shard {name}: unreadable tar after sample {key}: {exc}") from None
+    if key is not None:
+        yield _finish(key, parts, name)

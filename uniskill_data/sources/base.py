@@ -1,0 +1,98 @@
+"""The `Source` interface: one small class per format.
+
+A source lists its episodes cheaply (``list_episodes``) and opens one on demand
+(``open_episode``). Engines own all parallelism: they call ``list_episodes`` once, in the main
+process, and send the picklable ``EpisodeRef``s to workers, each of which rebuilds the source
+from its options and opens refs. The order of ``list_episodes`` is the order of the dataset, so
+it must be deterministic (sorted), whatever the file system returns.
+
+Bad input never stops a build: ``list_episodes`` yields a ``Skipped`` for an input it cannot
+even enumerate, and ``open_episode`` (or the frame iterator) raises ``SourceError``; the engine
+records either in the build report and goes on.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from uniskill_data.episode import Episode
+
+
+class SourceOptions(BaseModel):
+    """Keys common to every entry of ``sources:`` in a pipeline. Formats subclass this and add
+    their own keys; unknown keys are rejected with their name."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: str
+    path: str = Field(description="Root directory or file of the dataset as released.")
+    embodiment: str = Field(description="Who acts in the video: e.g. human, franka, widowx.")
+    name: str | None = Field(default=None, description="Label in manifests; defaults to kind.")
+    cameras: list[str] | None = Field(default=None, description="Cameras to read; None = the format's default.")
+    max_episodes: int | None = Field(default=None, ge=1, description="Read at most this many episodes (debugging).")
+    pairs: dict[str, Any] | None = Field(
+        default=None, description="Per-source overrides of the pipeline's `pairs:` keys (e.g. k_seconds, skip_front)."
+    )
+
+    @property
+    def label(self) -> str:
+        return self.name or self.kind
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    """A picklable handle on one episode: which source (by index in the pipeline) and a key the
+    source understands (usually a relative path plus camera)."""
+
+    source_index: int
+    key: str
+    path: str
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """An input the source could not enumerate; it goes to the build report."""
+
+    path: str
+    reason: str
+    episode: str | None = None
+
+
+class Source(ABC):
+    """Base class of every format reader. Subclasses set ``kind`` and ``Options`` and implement
+    the two methods. Heavy format packages are imported inside the methods, so a missing optional
+    package fails only that source (raise ``MissingDependencyError`` saying what to install)."""
+
+    kind: ClassVar[str]
+    Options: ClassVar[type[SourceOptions]] = SourceOptions
+
+    def __init__(self, options: SourceOptions, source_index: int = 0):
+        self.options = options
+        self.source_index = source_index
+
+    @property
+    def root(self) -> Path:
+        return Path(self.options.path).expanduser()
+
+    @property
+    def label(self) -> str:
+        return self.options.label
+
+    def ref(self, key: str, path: str | Path) -> EpisodeRef:
+        return EpisodeRef(self.source_index, key, str(path))
+
+    @abstractmethod
+    def list_episodes(self) -> Iterator[EpisodeRef | Skipped]:
+        """Every episode of the dataset, in a deterministic order."""
+
+    @abstractmethod
+    def open_episode(self, ref: EpisodeRef) -> Episode:
+        """The episode behind ``ref``, frames not yet read. Raises SourceError on bad input."""
+
+

@@ -1,0 +1,89 @@
+"""Per-source build statistics, mergeable and JSON-able (they go in the journal and the manifest),
+and their plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from uniskill_data.shards.manifest import Histogram, SourceStats
+from uniskill_data.shards.sample import EpisodeSample
+
+# Fixed bin edges, so histograms of separate shards (and resumed builds) add up exactly.
+DURATION_EDGES = [0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 1e9]
+K_EDGES = [round(0.1 * i, 1) for i in range(41)] + [1e9]
+
+
+def _add(hist: Histogram | None, edges: list[float], values) -> Histogram:
+    hist = hist or Histogram(edges=edges, counts=[0] * (len(edges) - 1))
+    counts, _ = np.histogram(np.asarray(values, dtype=np.float64), bins=edges)
+    hist.counts = [int(a + b) for a, b in zip(hist.counts, counts)]
+    return hist
+
+
+class BuildStats:
+    def __init__(self, sources: list[SourceStats]):
+        self.sources = sources
+
+    def add_episode(self, source_index: int, sample: EpisodeSample) -> None:
+        s = self.sources[source_index]
+        meta = sample.meta
+        ts = meta["timestamps"]
+        duration = ts[-1] - ts[0] if ts else 0.0
+        s.episodes += 1
+        s.frames += sample.num_frames
+        s.pairs += sample.num_pairs
+        s.duration_s = round(s.duration_s + duration, 6)
+        fps = float(meta["fps"])
+        s.fps_min = fps if s.fps_min is None else min(s.fps_min, fps)
+        s.fps_max = fps if s.fps_max is None else max(s.fps_max, fps)
+        s.duration_hist = _add(s.duration_hist, DURATION_EDGES, [duration])
+        k = [ts[j] - ts[t] for t, j in meta["pairs"]]
+        s.k_seconds_hist = _add(s.k_seconds_hist, K_EDGES, k)
+        depth = meta.get("depth")
+        if depth and "min" in depth:
+            rng = s.extra.setdefault("depth_range", [depth["min"], depth["max"]])
+            rng[0], rng[1] = min(rng[0], depth["min"]), max(rng[1], depth["max"])
+
+    def add_skip(self, source_index: int) -> None:
+        self.sources[source_index].skipped += 1
+
+    def to_json(self) -> list[dict]:
+        return [s.model_dump(mode="json") for s in self.sources]
+
+    @classmethod
+    def from_json(cls, data: list[dict]) -> BuildStats:
+        return cls([SourceStats.model_validate(d) for d in data])
+
+
+def plot_stats(sources: list[SourceStats], path: Path) -> Path:
+    """Episode durations and pair offsets k per source, as one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    names = [s.name for s in sources]
+    axes[0].bar(names, [s.episodes for s in sources], label="episodes")
+    axes[0].bar(names, [s.skipped for s in sources], bottom=[s.episodes for s in sources], label="skipped")
+    axes[0].set_title("episodes per source")
+    axes[0].legend()
+    for s in sources:
+        if s.duration_hist:
+            c = s.duration_hist.counts
+            axes[1].step(range(len(c)), c, where="mid", label=s.name)
+        if s.k_seconds_hist:
+            e, c = s.k_seconds_hist.edges, s.k_seconds_hist.counts
+            axes[2].step(e[:-2], c[:-1], where="post", label=s.name)
+    axes[1].set_xticks(range(len(DURATION_EDGES) - 1), [f"<{e:g}" for e in DURATION_EDGES[1:-1]] + ["more"], rotation=45)
+    axes[1].set_title("episode duration (s)")
+    axes[2].set_title("pair offset k (s)")
+    axes[2].set_xlabel("seconds")
+    for ax in axes[1:]:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

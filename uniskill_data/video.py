@@ -1,0 +1,104 @@
+"""Video I/O with PyAV: container timestamps without decoding, and one sequential decode pass.
+
+Shared by every source that reads video files (video_folder, ssv2, droid, lerobot, ...).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from uniskill_data.episode import fps_from_timestamps
+from uniskill_data.errors import SourceError
+
+
+@dataclass(frozen=True)
+class VideoTiming:
+    timestamps: np.ndarray  # seconds from the first frame, presentation order
+    pts: np.ndarray  # raw presentation timestamps in time_base units
+    fps: float
+    codec: str
+    width: int
+    height: int
+
+
+def _open(path: Path, episode: str | None):
+    import av
+
+    if not path.exists():
+        raise SourceError("file not found", path=str(path), episode=episode)
+    if path.stat().st_size == 0:
+        raise SourceError("file is empty", path=str(path), episode=episode)
+    try:
+        container = av.open(str(path))
+    except av.error.FFmpegError as exc:
+        raise SourceError(f"not a readable video: {exc}", path=str(path), episode=episode) from None
+    if not container.streams.video:
+        container.close()
+        raise SourceError("container has no video stream", path=str(path), episode=episode)
+    return container
+
+
+def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_index: int = 0) -> VideoTiming:
+    """Presentation timestamps of every frame, from a demux pass (reads packets, decodes nothing)."""
+    import av
+
+    path = Path(path)
+    container = _open(path, episode)
+    try:
+        stream = container.streams.video[stream_index]
+        tb = stream.time_base or Fraction(1, 1)
+        pts = []
+        try:
+            for packet in container.demux(stream):
+                if packet.size == 0:  # the flush packet at the end carries no frame
+                    continue
+                if packet.pts is None:
+                    raise SourceError(
+                        f"packet {len(pts)} has no presentation timestamp", path=str(path), episode=episode
+                    )
+                pts.append(packet.pts)
+        except av.error.FFmpegError as exc:
+            raise SourceError(f"demux failed after {len(pts)} packets: {exc}", path=str(path), episode=episode) from None
+        if not pts:
+            raise SourceError("video stream has no frames", path=str(path), episode=episode)
+        pts_arr = np.unique(np.asarray(pts, dtype=np.int64))  # presentation order; B-frames reorder packets
+        if len(pts_arr) != len(pts):
+            raise SourceError("duplicate presentation timestamps in the video stream", path=str(path), episode=episode)
+        ts = (pts_arr - pts_arr[0]).astype(np.float64) * float(tb)
+        rate = stream.average_rate or stream.guessed_rate
+        fps = float(rate) if rate else fps_from_timestamps(ts)
+        return VideoTiming(
+            timestamps=ts,
+            pts=pts_arr,
+            fps=fps,
+            codec=stream.codec_context.name,
+            width=stream.codec_context.width,
+            height=stream.codec_context.height,
+        )
+    finally:
+        container.close()
+
+
+def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0) -> Iterator[np.ndarray]:
+    """Every frame as RGB uint8 (H, W, 3), in presentation order, in one sequential pass."""
+    import av
+
+    path = Path(path)
+    container = _open(path, episode)
+    try:
+        stream = container.streams.video[stream_index]
+        stream.thread_type = "AUTO"  # frame + slice threads inside the decoder
+        n = 0
+        try:
+            for frame in container.decode(stream):
+                yield frame.to_ndarray(format="rgb24")
+                n += 1
+        except av.error.FFmpegError as exc:
+            raise SourceError(f"decode failed after {n} frames: {exc}", path=str(path), episode=episode) from None
+    finally:
+        container.close()

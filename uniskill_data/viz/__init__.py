@@ -1,0 +1,1 @@
+"""Visual inspection of built datasets in Rerun."""
