@@ -12,7 +12,8 @@ log() { printf '[bootstrap] %s\n' "$*" >&2; }
 
 # --- 1. Debian packages -------------------------------------------------------------------
 need_debs=()
-for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6; do
+# ffmpeg: the shared FFmpeg libraries torchcodec (LeRobotDataset's video decoder) links against.
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 ffmpeg; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_debs+=("$pkg")
 done
 if [ ${#need_debs[@]} -gt 0 ]; then

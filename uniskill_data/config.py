@@ -3,6 +3,7 @@ that names it (e.g. ``pairs.per_episod: unknown key``)."""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any, Literal
 
@@ -201,7 +202,7 @@ def load_pipeline(path: str | Path | None = None, overrides: list[str] | None = 
             raise ConfigError(f"{p}: not valid YAML: {exc}") from None
         base = p.resolve().parent
     else:
-        base = Path.cwd()
+        data, base = copy.deepcopy(data), Path.cwd()
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a pipeline is a mapping with `sources:` and optional pairs/frames/shards")
     data = apply_overrides(data, overrides or [])

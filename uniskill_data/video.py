@@ -57,6 +57,10 @@ def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_ind
             for packet in container.demux(stream):
                 if packet.size == 0:  # the flush packet at the end carries no frame
                     continue
+                if packet.is_discard:
+                    # Decoder pre-roll before an edit list's start (negative pts in MP4s from
+                    # phones and web encoders): decoded but never presented.
+                    continue
                 if packet.pts is None:
                     raise SourceError(
                         f"packet {len(pts)} has no presentation timestamp", path=str(path), episode=episode
@@ -70,8 +74,17 @@ def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_ind
         if len(pts_arr) != len(pts):
             raise SourceError("duplicate presentation timestamps in the video stream", path=str(path), episode=episode)
         ts = (pts_arr - pts_arr[0]).astype(np.float64) * float(tb)
-        rate = stream.average_rate or stream.guessed_rate
-        fps = float(rate) if rate else fps_from_timestamps(ts)
+        # Nominal fps: the stream's base rate (FFmpeg's r_frame_rate) when the timestamps agree
+        # with it, else 1 / median frame interval. Not the average rate: one held frame (common
+        # at the end of web clips) drags it down. Timestamps themselves are always the truth.
+        median_fps = fps_from_timestamps(ts) if len(ts) > 1 else None
+        base = float(stream.base_rate or stream.guessed_rate or 0) or None
+        if median_fps is None:
+            fps = base or 1.0
+        elif base and abs(base - median_fps) <= 0.05 * median_fps:
+            fps = base
+        else:
+            fps = median_fps
         return VideoTiming(
             timestamps=ts,
             pts=pts_arr,

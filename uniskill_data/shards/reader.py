@@ -36,18 +36,23 @@ def _finish(key: str, parts: dict[str, bytes], shard: str) -> StoredEpisode:
         raise ShardError(f"shard {shard}: sample {key} has no {key}.json")
     try:
         meta = json.loads(parts.pop("json"))
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ShardError(f"shard {shard}: sample {key}: {key}.json is not valid JSON: {exc}") from None
     ep = StoredEpisode(key=key, meta=meta, shard=shard)
-    n = int(meta["num_frames"])
-    ext = meta["frame_format"]
+    try:
+        n, ext = int(meta["num_frames"]), meta["frame_format"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ShardError(f"shard {shard}: sample {key}: {key}.json lacks a valid {exc}") from None
     try:
         ep.frames = [parts.pop(f"{i:06d}.{ext}") for i in range(n)]
     except KeyError as exc:
         raise ShardError(f"shard {shard}: sample {key}: missing frame member {key}.{exc.args[0]}") from None
     for part in list(parts):
         if part.endswith(".npy"):
-            ep.arrays[part[:-4]] = np.load(io.BytesIO(parts.pop(part)), allow_pickle=False)
+            try:
+                ep.arrays[part[:-4]] = np.load(io.BytesIO(parts.pop(part)), allow_pickle=False)
+            except (ValueError, OSError) as exc:
+                raise ShardError(f"shard {shard}: sample {key}: {key}.{part} is not a valid .npy: {exc}") from None
     # Whatever is left is per-frame extras: "000012.depth.png" -> suffix "depth.png".
     extras: dict[str, dict[int, bytes]] = {}
     for part, blob in parts.items():

@@ -22,6 +22,7 @@ VIDEO_EXTENSIONS = (".mp4", ".webm", ".mkv", ".avi", ".mov")
 class VideoFolderOptions(SourceOptions):
     kind: str = "video_folder"
     extensions: list[str] = Field(default=list(VIDEO_EXTENSIONS), description="File suffixes to pick up.")
+    glob: str = Field(default="**/*", description="Only files matching this pattern (relative to path), e.g. '*human*'.")
 
 
 class VideoFolderSource(Source):
@@ -37,7 +38,7 @@ class VideoFolderSource(Source):
             yield Skipped(str(root), "path does not exist")
             return
         exts = {e.lower() for e in self.options.extensions}
-        files = sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in exts)
+        files = sorted(p for p in root.glob(self.options.glob) if p.is_file() and p.suffix.lower() in exts)
         if not files:
             yield Skipped(str(root), f"no video files ({', '.join(sorted(exts))}) under this directory")
         for n, path in enumerate(files):

@@ -30,8 +30,14 @@ def episode_rng(*parts: object) -> np.random.Generator:
 
 def partner_window(ts: np.ndarray, k_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """For every anchor t, the inclusive index range [lo[t], hi[t]] of partners whose time offset
-    lies in ``k_range``. Anchors with no valid partner have lo > hi."""
+    lies in ``k_range``. Anchors with no valid partner have lo > hi.
+
+    A single k (min == max) rarely lands exactly on a frame, so it means "the frame nearest to
+    k", within half a (median) frame interval either side."""
     k_min, k_max = k_range
+    if k_min == k_max and len(ts) > 1:
+        half = 0.5 * float(np.median(np.diff(ts)))
+        k_min, k_max = k_min - half, k_max + half
     lo = np.searchsorted(ts, ts + k_min - _EPS, side="left")
     hi = np.searchsorted(ts, ts + k_max + _EPS, side="right") - 1
     lo = np.maximum(lo, np.arange(len(ts)) + 1)  # k is at least one frame
@@ -99,7 +105,8 @@ class PairSampler:
         if self.config.k_frames is not None:
             need = f"more than k_frames={self.config.k_frames} frames"
         else:
-            need = f"a frame pair {self.config.k_range[0]:g}-{self.config.k_range[1]:g} s apart"
+            lo, hi = self.config.k_range
+            need = f"frame pair {lo:g}-{hi:g} s apart" if lo != hi else f"frame pair {lo:g} s apart"
         front = f" after skipping the first {self.config.skip_front:.0%}" if self.config.skip_front else ""
         return (
             f"episode too short: {len(ts)} frames over {dur:.3f} s has no {need}{front} "
