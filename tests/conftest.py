@@ -41,8 +41,14 @@ def video_dir(tmp_path_factory) -> dict:
     (root / "bad" / "empty.webm").write_bytes(b"")
     full = (root / "ntsc.mp4").read_bytes()
     (root / "bad" / "truncated.mp4").write_bytes(full[: len(full) // 2])
+    # A WebM cut short still opens and decodes, just with fewer frames: caught by its duration.
+    write_video(root / "whole.webm", 60, fps=12, codec="libvpx-vp9")
+    whole = (root / "whole.webm").read_bytes()
+    (root / "bad" / "cut.webm").write_bytes(whole[: len(whole) * 6 // 10])
+    (root / "whole.webm").unlink()
     (root / "notes.txt").write_text("not picked up: wrong extension")
-    return {"root": root, "truth": good, "bad": ["bad/empty.webm", "bad/notavideo.mp4", "bad/truncated.mp4"]}
+    bad = ["bad/cut.webm", "bad/empty.webm", "bad/notavideo.mp4", "bad/truncated.mp4"]
+    return {"root": root, "truth": good, "bad": bad}
 
 
 def pipeline_dict(root: Path, **sections) -> dict:

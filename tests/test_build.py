@@ -89,7 +89,8 @@ def test_bad_files_are_reported_and_skipped(built, video_dir):
     assert sorted(skipped) == video_dir["bad"]
     assert skipped["bad/empty.webm"] == "file is empty"
     assert "not a readable video" in skipped["bad/notavideo.mp4"]
-    assert manifest.report.inputs == 7 and manifest.sources[0].skipped == 3
+    assert skipped["bad/cut.webm"].startswith("truncated: the header declares 5.000 s")
+    assert manifest.report.inputs == 8 and manifest.sources[0].skipped == 4
 
 
 def test_manifest_contents(built, video_dir):

@@ -29,7 +29,7 @@ def test_build_summary_and_info_json(cli_dataset, capsys):
     assert data["seed"] == 5 and data["totals"]["episodes"] == 4 and data["sources"][0]["name"] == "clips"
     assert main(["info", str(cli_dataset), "--plot", str(cli_dataset.parent / "s.png")]) == 0
     out = capsys.readouterr().out
-    assert "4 episodes, 12 pairs" in out and "skipped 3 of 7 inputs" in out
+    assert "4 episodes, 12 pairs" in out and "skipped 4 of 8 inputs" in out
     assert (cli_dataset.parent / "s.png").read_bytes()[:4] == b"\x89PNG"
 
 

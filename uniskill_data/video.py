@@ -85,6 +85,7 @@ def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_ind
             fps = base
         else:
             fps = median_fps
+        _check_not_truncated(container, ts, fps, path, episode)
         return VideoTiming(
             timestamps=ts,
             pts=pts_arr,
@@ -95,6 +96,22 @@ def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_ind
         )
     finally:
         container.close()
+
+
+def _check_not_truncated(container, ts: np.ndarray, fps: float, path: Path, episode: str | None) -> None:
+    """A Matroska/WebM file cut short still demuxes and decodes, just with fewer frames; its
+    header still declares the full duration, so compare the two. (A cut MP4 fails to open: its
+    index is at the end.) The slack allows for a held last frame."""
+    if "matroska" not in container.format.name or not container.duration:
+        return
+    declared = container.duration / 1e6
+    covered = float(ts[-1]) + 1.0 / fps
+    if covered < declared - (1.5 / fps + 0.05):
+        raise SourceError(
+            f"truncated: the header declares {declared:.3f} s but frames stop at {covered:.3f} s ({len(ts)} frames)",
+            path=str(path),
+            episode=episode,
+        )
 
 
 def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0) -> Iterator[np.ndarray]:

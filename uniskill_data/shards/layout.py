@@ -11,8 +11,6 @@ no index needed. Files are written under a ``.tmp`` name and renamed when comple
 
 from __future__ import annotations
 
-from pathlib import Path
-
 MANIFEST = "manifest.json"
 SHARD_DIR = "shards"
 SHARD_TEMPLATE = "shards/shard-{:06d}.tar"
@@ -30,5 +28,6 @@ def frame_part(index: int, ext: str) -> str:
 
 
 def split_member(name: str) -> tuple[str, str]:
-    key, _, part = Path(name).name.partition(".")
+    """``dir/e00000001.000012.jpg`` -> (``e00000001``, ``000012.jpg``) (string ops: hot path)."""
+    key, _, part = name.rpartition("/")[2].partition(".")
     return key, part

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import tarfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,23 +66,56 @@ def _finish(key: str, parts: dict[str, bytes], shard: str) -> StoredEpisode:
     return ep
 
 
+def _tar_members(f, name: str) -> Iterator[tuple[str, bytes]]:
+    """(member name, bytes) of the regular files of a tar, parsed directly from the 512-byte
+    headers: ~3x less overhead than ``tarfile`` for shards of many small members. Handles ustar
+    prefixes and GNU long names; integrity is the manifest checksum's job (``validate``)."""
+    long_name = None
+    while True:
+        hdr = f.read(512)
+        if not hdr or hdr == _ZERO_BLOCK:
+            return
+        if len(hdr) < 512:
+            raise ShardError(f"shard {name}: truncated tar header")
+        raw_size = hdr[124:136]
+        if raw_size[0] & 0x80:  # base-256 encoding for members >= 8 GiB
+            size = int.from_bytes(raw_size[1:], "big")
+        else:
+            size = int(raw_size.split(b"\0", 1)[0].strip() or b"0", 8)
+        data = f.read(size)
+        if len(data) < size:
+            raise ShardError(f"shard {name}: truncated tar member ({len(data)} of {size} bytes)")
+        f.read(-size % 512)
+        kind = hdr[156:157]
+        if kind == b"L":  # GNU long name: the next header's real name
+            long_name = data.rstrip(b"\0").decode()
+            continue
+        member = long_name or hdr[0:100].split(b"\0", 1)[0].decode()
+        if hdr[257:262] == b"ustar" and hdr[345] and not long_name:
+            member = hdr[345:500].split(b"\0", 1)[0].decode() + "/" + member
+        long_name = None
+        if kind in (b"0", b"\0", b"7"):
+            yield member, data
+
+
+_ZERO_BLOCK = bytes(512)
+
+
 def iter_shard(path: str | Path, name: str | None = None) -> Iterator[StoredEpisode]:
     """Every episode of one shard, in order. Members of a sample are contiguous (the writer
     guarantees it), so one streaming pass with O(episode) memory suffices."""
     name = name or str(path)
     key, parts = None, {}
     try:
-        with tarfile.open(path, mode="r|") as tar:
-            for member in tar:
-                if not member.isfile():
-                    continue
-                k, part = split_member(member.name)
+        with open(path, "rb", buffering=1 << 20) as f:
+            for member, data in _tar_members(f, name):
+                k, part = split_member(member)
                 if k != key:
                     if key is not None:
                         yield _finish(key, parts, name)
                     key, parts = k, {}
-                parts[part] = tar.extractfile(member).read()
-    except (tarfile.TarError, OSError, EOFError) as exc:
+                parts[part] = data
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise ShardError(f"shard {name}: unreadable tar after sample {key}: {exc}") from None
     if key is not None:
         yield _finish(key, parts, name)

@@ -1,0 +1,95 @@
+"""Decode one episode's span of a video file in a single sequential pass, checking every frame's
+time against the timestamps the dataset recorded.
+
+LeRobot v3.0 stores many episodes back to back in one mp4, each at [from_timestamp, to_timestamp);
+v2.1 stores one episode per file. Either way we seek once (to the keyframe at or before the
+episode's first frame), decode forward, drop the frames before the span, and stop at its end, so
+an episode costs one decode of its own frames plus at most one GOP of lead-in, never one seek per
+frame index.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from uniskill_data.errors import SourceError
+
+
+def decode_span(
+    path: str | Path,
+    expected_s: np.ndarray,
+    *,
+    span_end_s: float,
+    tolerance_s: float,
+    episode: str,
+) -> Iterator[np.ndarray]:
+    """RGB frames whose times (seconds from the stream start) match ``expected_s`` one to one.
+
+    ``expected_s`` are the dataset's per-frame times within the file; ``span_end_s`` is where the
+    episode's span ends (``inf`` when the file holds just this episode). A frame off by more than
+    ``tolerance_s``, a missing frame, or an extra frame inside the span raises SourceError.
+    """
+    import av
+
+    path = Path(path)
+    if not path.is_file():
+        raise SourceError("video file not found", path=str(path), episode=episode)
+    try:
+        container = av.open(str(path))
+    except av.error.FFmpegError as exc:
+        raise SourceError(f"not a readable video: {exc}", path=str(path), episode=episode) from None
+    try:
+        if not container.streams.video:
+            raise SourceError("container has no video stream", path=str(path), episode=episode)
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        tb = float(stream.time_base)
+        start_pts = stream.start_time or 0
+        first = float(expected_s[0])
+        if first > tolerance_s:
+            # Seek in stream time-base units; backward lands on the keyframe at or before `first`.
+            container.seek(start_pts + max(int(round(first / tb)) - 1, 0), backward=True, any_frame=False, stream=stream)
+        n, total = 0, len(expected_s)
+        try:
+            for frame in container.decode(stream):
+                if frame.pts is None:
+                    raise SourceError(
+                        f"decoded frame without a presentation timestamp after {n} frames",
+                        path=str(path),
+                        episode=episode,
+                    )
+                t = (frame.pts - start_pts) * tb
+                if n == 0 and t < first - tolerance_s:
+                    continue  # lead-in from the keyframe before the episode
+                if n == total:
+                    if t < span_end_s - tolerance_s:
+                        raise SourceError(
+                            f"the video has a frame at {t:.6f} s inside the episode's span after its "
+                            f"{total} recorded frames (frame count disagrees with the parquet rows)",
+                            path=str(path),
+                            episode=episode,
+                        )
+                    return
+                if abs(t - expected_s[n]) > tolerance_s:
+                    raise SourceError(
+                        f"frame {n}: the video frame is at {t:.6f} s but the dataset's timestamp says "
+                        f"{expected_s[n]:.6f} s (tolerance_s={tolerance_s}); the video and the parquet "
+                        "disagree (missing or extra frames?)",
+                        path=str(path),
+                        episode=episode,
+                    )
+                yield frame.to_ndarray(format="rgb24")
+                n += 1
+        except av.error.FFmpegError as exc:
+            raise SourceError(f"decode failed after {n} frames: {exc}", path=str(path), episode=episode) from None
+        if n < total:
+            raise SourceError(
+                f"the video ends after {n} of the episode's {total} frames (truncated video?)",
+                path=str(path),
+                episode=episode,
+            )
+    finally:
+        container.close()
