@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def make_videos(root: Path, n: int, frames: int, h: int) -> list[Path]:
+def make_videos(root: Path, n: int, frames: int, h: int, noise_amp: int = 12) -> list[Path]:
     """Textured, moving 16:9 H.264 clips at 30 fps (x264 'veryfast', crf 23, like web video)."""
     import av
 
@@ -36,7 +36,7 @@ def make_videos(root: Path, n: int, frames: int, h: int) -> list[Path]:
     root.mkdir(parents=True, exist_ok=True)
     paths = []
     rng = np.random.default_rng(0)
-    noise = rng.integers(0, 40, (h, w, 3), dtype=np.uint8)
+    noise = rng.integers(0, noise_amp + 1, (h, w, 3), dtype=np.uint8)
     for v in range(n):
         path = root / f"clip{v:03d}.mp4"
         paths.append(path)
@@ -95,14 +95,14 @@ def paper_loader(paths: list[Path], pairs: int, size: int, fps: float = 30.0) ->
     return pairs, time.perf_counter() - t0
 
 
-def our_build(video_root: Path, out: Path, workers: int, per_episode: int, size: int):
+def our_build(video_root: Path, out: Path, workers: int, pairs: dict, size: int):
     from uniskill_data.build import run_build
     from uniskill_data.config import load_pipeline
 
     cfg = load_pipeline(
         data={
             "sources": [{"kind": "video_folder", "path": str(video_root), "embodiment": "human"}],
-            "pairs": {"per_episode": per_episode},
+            "pairs": pairs,
             "frames": {"size": size},
         }
     )
@@ -162,6 +162,7 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--per-episode", type=int, default=16)
+    ap.add_argument("--noise", type=int, default=12, help="texture noise amplitude (JPEG size)")
     ap.add_argument("--paper-pairs", type=int, default=30)
     args = ap.parse_args()
     cores = os.cpu_count() or 1
@@ -169,7 +170,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         print(f"generating {args.videos} x {args.frames} frames of {args.height}p H.264 ...", flush=True)
-        paths = make_videos(tmp / "videos", args.videos, args.frames, args.height)
+        paths = make_videos(tmp / "videos", args.videos, args.frames, args.height, args.noise)
         decode_floor(paths[:1], args.size)  # warm the page cache and the codec
 
         n_a, t_a = decode_floor(paths, args.size)
@@ -180,12 +181,18 @@ def main() -> None:
         rows.append(("(b) paper loader: reopen + seek per pair", pb * 2, pb, (pb * 2) / fa, 1.0))
         results = {}
         for w in sorted({1, cores}):
-            m, dt = our_build(tmp / "videos", tmp / f"ds{w}", w, args.per_episode, args.size)
+            m, dt = our_build(tmp / "videos", tmp / f"ds{w}", w, {"per_episode": args.per_episode}, args.size)
             results[w] = (m, dt)
             fr, pr = m.totals.frames / dt, m.totals.pairs / dt
-            rows.append((f"(c) uniskill-data build, {w} worker{'s' if w > 1 else ''}", fr, pr, fr / fa, pr / pb))
+            rows.append((f"(c) build, {args.per_episode} pairs/episode, {w} worker{'s' if w > 1 else ''}", fr, pr, fr / fa, pr / pb))
+        # Dense pairs: every frame an anchor (stride 1). Frames are stored once either way, so
+        # this is the same work as above with a longer pair index.
+        m, dt = our_build(tmp / "videos", tmp / "dense", cores, {"stride": 1}, args.size)
+        fr, pr = m.totals.frames / dt, m.totals.pairs / dt
+        rows.append((f"(c) build, dense (stride 1), {cores} workers", fr, pr, fr / fa, pr / pb))
 
-        print(f"\nbuild throughput: {args.videos} videos, {n_a} frames of {args.height}p -> {args.size}px JPEG, "
+        jpeg_kb = results[1][0].totals.bytes / results[1][0].totals.frames / 1024
+        print(f"\nbuild throughput: {args.videos} videos, {n_a} frames of {args.height}p -> {args.size}px JPEG (~{jpeg_kb:.0f} KB), "
               f"{args.per_episode} pairs/episode, {cores} cores")
         print(f"{'':<46} {'frames/s':>9} {'pairs/s':>9} {'frames x (a)':>13} {'pairs x (b)':>12}")
         for name, fr, pr, rf, rp in rows:
@@ -198,8 +205,8 @@ def main() -> None:
         print("output identical across worker counts: yes")
 
         n_l, t_l, bare = our_loader(tmp / "ds1", epochs=20)
-        print(f"\n(d) PairDataset random mode, 1 process: {n_l / t_l:,.0f} pairs/s "
-              f"({bare:,.0f} pairs/s for a bare 2x JPEG decode: {n_l / t_l / bare:.2f}x)")
+        print(f"\n(d) PairDataset random mode, 1 process: {n_l / t_l:,.0f} pairs/s = {n_l / t_l / pb:,.0f}x (b) "
+              f"({bare:,.0f} pairs/s for a bare 2x JPEG decode of the same shards: {n_l / t_l / bare:.2f}x)")
 
         big = tmp / "videos4x"
         big.mkdir()

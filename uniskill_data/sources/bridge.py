@@ -34,6 +34,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from uniskill_data.episode import Episode
+from uniskill_data.image_files import read_image_files
 from uniskill_data.errors import SourceError
 from uniskill_data.safe_pickle import load_data_pickle
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
@@ -149,7 +150,7 @@ class BridgeSource(Source):
             camera=camera,
             fps=FPS,
             timestamps=timestamps,
-            frames=lambda: _read_jpegs(files, key),
+            frames=lambda: read_image_files(files, key),
             path=str(images),
             language=language,
             actions=actions,
@@ -189,22 +190,6 @@ def _language(path: Path) -> tuple[str | None, list[str]]:
         return None, []
     lines = [ln for ln in lines if ln and not ln.startswith("confidence")]
     return (lines[0] if lines else None), lines
-
-
-def _read_jpegs(files: list[Path], episode: str) -> Iterator[np.ndarray]:
-    import cv2
-
-    shape = None
-    for path in files:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise SourceError("not a decodable image (truncated or not JPEG?)", path=str(path), episode=episode)
-        if shape is None:
-            shape = bgr.shape
-        elif bgr.shape != shape:
-            raise SourceError(f"frame is {bgr.shape[1]}x{bgr.shape[0]}, earlier frames {shape[1]}x{shape[0]}",
-                              path=str(path), episode=episode)
-        yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 SOURCE = BridgeSource

@@ -29,6 +29,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from uniskill_data.episode import Episode
+from uniskill_data.image_files import read_image_files
 from uniskill_data.errors import SourceError
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
 
@@ -212,28 +213,12 @@ class H2OSource(Source):
             camera=ref.key.split("/")[3],
             fps=FPS,
             timestamps=(indices - indices[0]) / FPS,
-            frames=lambda: _read_pngs(files, key),
+            frames=lambda: read_image_files(files, key),
             path=str(rgb),
             language=language,
             source_indices=indices,
             extra=extra,
         )
-
-
-def _read_pngs(files: list[Path], episode: str) -> Iterator[np.ndarray]:
-    import cv2
-
-    shape = None
-    for path in files:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise SourceError("not a decodable image (truncated or not PNG?)", path=str(path), episode=episode)
-        if shape is None:
-            shape = bgr.shape
-        elif bgr.shape != shape:
-            raise SourceError(f"frame is {bgr.shape[1]}x{bgr.shape[0]}, earlier frames {shape[1]}x{shape[0]}",
-                              path=str(path), episode=episode)
-        yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 SOURCE = H2OSource
