@@ -4,6 +4,7 @@ the real (partial) v2.1 Unitree G1 sample."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -168,12 +169,10 @@ def test_unsupported_version(tmp_path):
 
 
 def test_reads_what_lerobot_itself_writes(tmp_path):
-    """Cross-check against lerobot's own writer, where its dataset extra is importable."""
-    try:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    except Exception as exc:  # ImportError, or PyAV >= 16's missing av.option in lerobot 0.6.1
-        pytest.skip(f"lerobot.datasets is not importable here ({type(exc).__name__}: {exc}); it needs "
-                    "lerobot[dataset] (datasets, pandas) and PyAV < 16")
+    """Cross-check against lerobot's own writer with its default encoder (libsvtav1: AV1)."""
+    import av
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
     from tests.fixtures.frames import index_frame
 
     feats = {"observation.images.top": {"dtype": "video", "shape": (96, 128, 3), "names": ["height", "width", "channel"]},
@@ -188,10 +187,74 @@ def test_reads_what_lerobot_itself_writes(tmp_path):
             k += 1
         ds.save_episode()
     ds.finalize()
+    info = json.loads((tmp_path / "ds/meta/info.json").read_text())
+    assert info["codebase_version"] == "v3.0"
+    assert info["features"]["observation.images.top"]["info"]["video.codec"] == "av1"
+    video = tmp_path / "ds/videos/observation.images.top/chunk-000/file-000.mp4"
+    with av.open(str(video)) as container:  # both episodes back to back in one AV1 file
+        assert container.streams.video[0].codec_context.name in ("libdav1d", "libaom-av1", "av1")
+
     src = LeRobotSource(LeRobotOptions(path=str(tmp_path / "ds"), embodiment="so100"))
     eps = [src.open_episode(r) for r in _split(src)[0]]
+    assert [e.id for e in eps] == ["episode_000000/observation.images.top", "episode_000001/observation.images.top"]
     assert [read_index(f) for e in eps for f in e.iter_frames()] == list(range(9))
     assert [e.language for e in eps] == ["task 0", "task 1"]
+    assert [e.extra["from_timestamp"] for e in eps] == [0.0, 0.4]
+    assert all(e.fps == 10.0 and e.extra["codebase_version"] == "v3.0" for e in eps)
+    np.testing.assert_allclose(eps[1].timestamps, np.arange(5) / 10, atol=1e-6)
+    np.testing.assert_array_equal(eps[1].state, [[1, i] for i in range(5)])
+    np.testing.assert_array_equal(eps[1].actions, [[i, 1] for i in range(5)])
+
+
+def test_v30_metadata_is_loaded_by_lerobot(v30, monkeypatch):
+    from collections import OrderedDict
+
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    import uniskill_data.sources.lerobot as lerobot_source
+
+    monkeypatch.setattr(lerobot_source, "_LOADED", OrderedDict())  # earlier tests loaded this dataset
+    loaded = []
+    real_init = LeRobotDatasetMetadata.__init__
+
+    def spy(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        loaded.append(self)
+
+    monkeypatch.setattr(LeRobotDatasetMetadata, "__init__", spy)
+    refs, _ = _split(_source(v30))
+    assert len(refs) == 6 and len(loaded) == 1 and isinstance(loaded[0], LeRobotDatasetMetadata)
+    assert loaded[0].root == Path(v30["options"]["path"]) and loaded[0].total_episodes == 3
+    _split(_source(v30))  # a second source on the same, unchanged dataset reuses the loaded metadata
+    assert len(loaded) == 1
+    meta = Path(v30["options"]["path"]) / "meta/info.json"
+    os.utime(meta, ns=(meta.stat().st_atime_ns, meta.stat().st_mtime_ns + 1))  # touched: loaded again
+    _split(_source(v30))
+    assert len(loaded) == 2
+
+
+def test_v30_missing_metadata_is_reported_never_downloaded(tmp_path, monkeypatch):
+    import lerobot.datasets.dataset_metadata as lerobot_meta
+
+    from uniskill_data.sources.lerobot import LOCAL_REVISION, _metadata_class, _NotOnDisk
+
+    def no_network(*args, **kwargs):
+        raise AssertionError("lerobot tried to reach the hub")
+
+    monkeypatch.setattr(lerobot_meta, "get_safe_version", no_network)
+    monkeypatch.setattr(lerobot_meta, "snapshot_download", no_network)
+    info = fx.write_fixture(tmp_path / "ds", frames=4, episodes=1)
+    (tmp_path / "ds/meta/tasks.parquet").unlink()
+    refs, skipped = _split(_source(info))
+    assert not refs and skipped[0].path.endswith("meta/tasks.parquet") and "not found" in skipped[0].reason
+    for f in (tmp_path / "ds/meta/episodes").rglob("*.parquet"):
+        f.unlink()
+    refs, skipped = _split(_source(info))
+    assert not refs and "no episode metadata" in skipped[0].reason
+    # lerobot's own fallback for a file it finds missing is disabled, whatever HF_HUB_OFFLINE says
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    with pytest.raises(_NotOnDisk):
+        _metadata_class()(repo_id="local/empty", root=tmp_path / "empty", revision=LOCAL_REVISION)
 
 
 @pytest.mark.skipif(not REAL_V21.is_dir(), reason=f"real sample not present at {REAL_V21}")

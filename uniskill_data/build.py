@@ -208,13 +208,15 @@ def run_build(
         raise
     finally:
         bar.close()
+        if depth is not None:
+            depth.close()
 
     all_skips = [e for _, e in listing_skips] + [e for _, e in skipped]
     if not shards:
         _fail_all(out, [(0, e) for e in all_skips], "every input failed")
     report = Report(inputs=len(refs) + len(listing_skips), skipped=all_skips)
     if depth is not None:
-        report.depth = dict(depth.stats)
+        report.depth = {k: int(depth.stats[k]) for k in ("frames", "computed", "cache_hits")}
     manifest = Manifest(
         tool=ToolInfo(version=__version__),
         seed=cfg.pairs.seed,

@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from uniskill_data.errors import ConfigError
 from uniskill_data.sources import SourceOptions, source_class
+from uniskill_data.stages.depth import DepthConfig
 
 
 class _Strict(BaseModel):
@@ -105,6 +106,7 @@ class PipelineConfig(_Strict):
     pairs: PairsConfig = PairsConfig()
     frames: FramesConfig = FramesConfig()
     shards: ShardsConfig = ShardsConfig()
+    depth: DepthConfig | None = Field(default=None, description="Depth-Anything-V2 depth per stored frame.")
 
     @field_validator("sources", mode="before")
     @classmethod
@@ -206,10 +208,15 @@ def load_pipeline(path: str | Path | None = None, overrides: list[str] | None = 
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a pipeline is a mapping with `sources:` and optional pairs/frames/shards")
     data = apply_overrides(data, overrides or [])
+    def resolve(p: str) -> str:
+        q = Path(p).expanduser()
+        return str(q if q.is_absolute() else (base / q).resolve())
+
     for entry in data.get("sources") or []:
         if isinstance(entry, dict) and isinstance(entry.get("path"), str):
-            src = Path(entry["path"]).expanduser()
-            entry["path"] = str(src if src.is_absolute() else (base / src).resolve())
+            entry["path"] = resolve(entry["path"])
+    if isinstance(data.get("depth"), dict) and isinstance(data["depth"].get("model"), str):
+        data["depth"]["model"] = resolve(data["depth"]["model"])
     try:
         return PipelineConfig.model_validate(data)
     except ValidationError as exc:

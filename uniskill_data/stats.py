@@ -42,9 +42,12 @@ class BuildStats:
         k = [ts[j] - ts[t] for t, j in meta["pairs"]]
         s.k_seconds_hist = _add(s.k_seconds_hist, K_EDGES, k)
         depth = meta.get("depth")
-        if depth and "min" in depth:
-            rng = s.extra.setdefault("depth_range", [depth["min"], depth["max"]])
-            rng[0], rng[1] = min(rng[0], depth["min"]), max(rng[1], depth["max"])
+        if depth and depth.get("frames"):
+            # The raw (pre-normalisation) model output range: degenerate inputs show up here.
+            d = s.extra.setdefault("depth", {"raw_min": depth["raw_min"], "raw_max": depth["raw_max"], "flat_frames": 0})
+            d["raw_min"] = min(d["raw_min"], depth["raw_min"])
+            d["raw_max"] = max(d["raw_max"], depth["raw_max"])
+            d["flat_frames"] += int(depth.get("flat_frames", 0))
 
     def add_skip(self, source_index: int) -> None:
         self.sources[source_index].skipped += 1

@@ -23,6 +23,7 @@ are BGR-ordered (what OpenCV encodes) unless the format says the encoder was fed
 from __future__ import annotations
 
 import struct
+from functools import lru_cache
 
 import numpy as np
 
@@ -47,12 +48,23 @@ def _gray_to_rgb(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_GRAY2RGB)
 
 
+@lru_cache(maxsize=4)
+def _millimetre_lut(depth_max_m: float) -> np.ndarray:
+    """uint16 millimetres -> uint8, every value computed once with the same float32 steps as
+    ``depth_to_u8``'s metre path: one table lookup per pixel instead of five array passes."""
+    d = np.arange(65536, dtype=np.float32)
+    d /= 1000.0
+    return np.clip(d * (255.0 / depth_max_m), 0, 255).round().astype(np.uint8)
+
+
 def depth_to_u8(depth: np.ndarray, *, millimetres: bool, depth_max_m: float) -> np.ndarray:
-    d = depth.astype(np.float32)
-    if millimetres:
-        d /= 1000.0
-    d = np.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0)
-    return _gray_to_rgb(np.clip(d * (255.0 / depth_max_m), 0, 255).round().astype(np.uint8))
+    if millimetres:  # uint16: 0 ("no return") maps to 0 by itself
+        return _gray_to_rgb(_millimetre_lut(depth_max_m).take(depth))
+    d = depth.astype(np.float32)  # a copy: the message buffer is never written
+    d[~np.isfinite(d)] = 0.0  # NaN and +-inf are "no reading"
+    d *= 255.0 / depth_max_m
+    np.clip(d, 0, 255, out=d)
+    return _gray_to_rgb(d.round().astype(np.uint8))
 
 
 def _to_rgb(img: np.ndarray, source_encoding: str, *, bgr_order: bool, depth_max_m: float) -> np.ndarray:
@@ -152,6 +164,14 @@ def decode_compressed(msg, *, depth_max_m: float) -> np.ndarray:
         )
     if not set(codec.split()) - {"compresseddepth"} <= {"jpeg", "jpg", "png"}:
         raise UnknownEncoding(f"unsupported CompressedImage format {msg.format!r} (reads jpeg and png)")
+    bgr_order = order not in ("rgb8", "rgba8")
+    if depth_params is None and source not in ("16uc1", "32fc1"):
+        # An image to look at: let the decoder write RGB uint8 itself (grey expanded, alpha
+        # dropped, 16-bit to its high byte), saving a full-frame channel swap per message.
+        img = cv2.imdecode(payload, cv2.IMREAD_COLOR_RGB if bgr_order else cv2.IMREAD_COLOR)
+        if img is None:
+            raise UnknownEncoding(f"{kind} payload of {len(payload)} bytes does not decode (truncated?)")
+        return img
     img = cv2.imdecode(payload, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise UnknownEncoding(f"{kind} payload of {len(payload)} bytes does not decode (truncated?)")
@@ -162,7 +182,7 @@ def decode_compressed(msg, *, depth_max_m: float) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             depth = np.where(q > 0, a / (q - b), 0.0).astype(np.float32)
         return depth_to_u8(depth, millimetres=False, depth_max_m=depth_max_m)
-    return _to_rgb(img, source, bgr_order=order not in ("rgb8", "rgba8"), depth_max_m=depth_max_m)
+    return _to_rgb(img, source, bgr_order=bgr_order, depth_max_m=depth_max_m)
 
 
 def decode_image(msg, msgtype: str, *, depth_max_m: float) -> np.ndarray:

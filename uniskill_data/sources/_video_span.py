@@ -52,7 +52,8 @@ def decode_span(
         if first > tolerance_s:
             # Seek in stream time-base units; backward lands on the keyframe at or before `first`.
             container.seek(start_pts + max(int(round(first / tb)) - 1, 0), backward=True, any_frame=False, stream=stream)
-        n, total = 0, len(expected_s)
+        expected = [float(t) for t in expected_s]  # list indexing: cheaper per frame than numpy scalars
+        n, total = 0, len(expected)
         try:
             for frame in container.decode(stream):
                 if frame.pts is None:
@@ -73,10 +74,10 @@ def decode_span(
                             episode=episode,
                         )
                     return
-                if abs(t - expected_s[n]) > tolerance_s:
+                if abs(t - expected[n]) > tolerance_s:
                     raise SourceError(
                         f"frame {n}: the video frame is at {t:.6f} s but the dataset's timestamp says "
-                        f"{expected_s[n]:.6f} s (tolerance_s={tolerance_s}); the video and the parquet "
+                        f"{expected[n]:.6f} s (tolerance_s={tolerance_s}); the video and the parquet "
                         "disagree (missing or extra frames?)",
                         path=str(path),
                         episode=episode,

@@ -10,11 +10,18 @@ Layouts, as lerobot 0.6.1 writes (v3.0) and as the hub still holds (v2.1)::
           data/chunk-000/episode_000029.parquet       one episode per file
           videos/chunk-000/<video_key>/episode_000029.mp4
 
-Paths always come from info.json's ``data_path``/``video_path`` templates. The metadata is read
-with pyarrow and json directly, never downloaded: lerobot 0.6.1's ``lerobot.datasets`` needs its
-``dataset`` extra (``datasets``, ``pandas``) and PyAV < 16, neither of which this package's
-environment has, and its loader falls back to the hub when a file is missing. The reader is
-checked against datasets written by lerobot's own ``LeRobotDataset.create`` / ``save_episode``.
+v3.0 metadata (info, features, fps, tasks, each episode's data/video file indices and video span)
+is loaded by lerobot's own ``LeRobotDatasetMetadata`` from the local root, never from the hub: the
+files lerobot would otherwise download when missing are checked first (a missing one is reported
+as ``Skipped`` naming it), ``HF_HUB_OFFLINE=1`` is set before lerobot is imported, and the
+download hook is disabled. lerobot is imported only when a v3.0 dataset is read (it pulls in
+torch, torchvision and ``datasets``: seconds), so other sources never pay for it. lerobot 0.6.1
+refuses v2.x, so v2.0/v2.1 metadata (``info.json`` and the jsonl files) is read directly.
+
+Either way each episode's rows come from its data parquet (pyarrow, predicate push-down on
+``episode_index``, as lerobot itself reads them), and its frames are decoded by PyAV in one
+sequential pass over its span of the video file (seek once, decode forward), not by
+``LeRobotDataset.__getitem__``, which seeks and decodes per frame index.
 
 An episode whose parquet or video file is absent (metadata that lists more episodes than the
 files hold, as in a partial download) is reported as ``Skipped`` and the rest are read.
@@ -28,8 +35,10 @@ Language is the episode's task(s); ``observation.state`` and ``action`` become s
 from __future__ import annotations
 
 import json
+import os
+from collections import OrderedDict
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -38,7 +47,7 @@ import numpy as np
 from pydantic import Field
 
 from uniskill_data.episode import Episode
-from uniskill_data.errors import SourceError
+from uniskill_data.errors import MissingDependencyError, SourceError
 from uniskill_data.sources._video_span import decode_span
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
 
@@ -100,43 +109,92 @@ def _require(mapping: dict, keys: tuple[str, ...], where: Path) -> None:
         raise SourceError(f"missing key(s) {', '.join(missing)}", path=str(where))
 
 
-def _load_v3(root: Path, info: dict) -> list[_EpisodeMeta]:
-    import pyarrow.parquet as pq
+class _NotOnDisk(Exception):
+    """Raised instead of lerobot's hub download, with the root that lacked a metadata file."""
 
-    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-    if not files:
-        raise SourceError("no episode metadata (meta/episodes/chunk-*/file-*.parquet)", path=str(root / "meta"))
-    video_keys = [k for k, ft in info["features"].items() if ft.get("dtype") == "video"]
+
+# Not a PEP 440 version, so lerobot skips its hub lookup of the dataset's version tags (the first
+# thing it does when a metadata file is missing); the revision is used for nothing else.
+LOCAL_REVISION = "local-disk"
+
+
+def _metadata_class():
+    """lerobot's ``LeRobotDatasetMetadata``, subclassed so that it can never download: with
+    ``revision=LOCAL_REVISION`` a missing file goes straight to ``_pull_from_repo``, which raises."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # before huggingface_hub reads it, at import
+    try:
+        from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    except ImportError as exc:
+        raise MissingDependencyError(
+            f"reading a LeRobotDataset v3.0 needs lerobot's dataset extra ({exc}): pip install 'lerobot[dataset]'"
+        ) from None
+
+    class LocalMetadata(LeRobotDatasetMetadata):
+        def _pull_from_repo(self, *args, **kwargs):  # lerobot's fallback for a missing file
+            raise _NotOnDisk(str(self.root))
+
+    return LocalMetadata
+
+
+def _check_v3_files(root: Path, info: dict) -> None:
+    """The files whose absence would send lerobot's loader to the hub, checked up front."""
+    meta = root / "meta"
+    if int(info.get("total_episodes", 0)) > 0 and not any((meta / "episodes").glob("*/*.parquet")):
+        raise SourceError("no episode metadata (meta/episodes/chunk-*/file-*.parquet)", path=str(meta / "episodes"))
+    if int(info.get("total_tasks", 0)) > 0 and not (meta / "tasks.parquet").is_file():
+        raise SourceError("file not found", path=str(meta / "tasks.parquet"))
+
+
+def _load_v3(root: Path, info: dict) -> _Dataset:
+    """Everything from lerobot's ``LeRobotDatasetMetadata``; ``info`` (read directly, for the
+    version) only decides which files must exist first."""
+    _check_v3_files(root, info)
+    cls = _metadata_class()
+    try:
+        meta = cls(repo_id=f"local/{root.name}", root=root, revision=LOCAL_REVISION)
+    except _NotOnDisk:
+        raise SourceError(
+            "lerobot's loader found a metadata file missing (it would download it from the hub; this reader "
+            "never does): check meta/info.json, meta/tasks.parquet and meta/episodes/",
+            path=str(root / "meta"),
+        ) from None
+    except Exception as exc:  # lerobot, datasets and pyarrow raise many types for bad metadata
+        raise SourceError(f"lerobot could not load the metadata: {type(exc).__name__}: {exc}", path=str(root / "meta")) from None
+    video_keys = tuple(meta.video_keys)
+    if video_keys and not meta.video_path:
+        raise SourceError("features list video keys but info.json has no video_path", path=str(root / "meta/info.json"))
+    dataset = _Dataset(str(meta.info.codebase_version), float(meta.fps), meta.robot_type, video_keys, ())
+    if meta.episodes is None:  # total_episodes == 0
+        return dataset
+    where = root / "meta" / "episodes"
+    needed = ("episode_index", "length", "data/chunk_index", "data/file_index") + tuple(
+        f"videos/{k}/{c}" for k in video_keys for c in ("chunk_index", "file_index", "from_timestamp", "to_timestamp")
+    )
+    _require(dict.fromkeys(meta.episodes.column_names), needed, where)
+    columns = [*needed, "tasks"] if "tasks" in meta.episodes.column_names else list(needed)
     episodes = []
-    for f in files:
-        try:
-            schema = pq.read_schema(f)
-            columns = [c for c in schema.names if not c.startswith("stats/")]  # stats are big and unused
-            rows = pq.read_table(f, columns=columns).to_pylist()
-        except Exception as exc:  # pyarrow raises several types for a corrupt file
-            raise SourceError(f"unreadable episode metadata: {exc}", path=str(f)) from None
-        needed = ("episode_index", "length", "data/chunk_index", "data/file_index") + tuple(
-            f"videos/{k}/{c}" for k in video_keys for c in ("chunk_index", "file_index", "from_timestamp", "to_timestamp")
-        )
-        _require(dict.fromkeys(columns), needed, f)
-        for row in rows:
-            data = info["data_path"].format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
-            videos = {}
-            for k in video_keys:
-                rel = info["video_path"].format(
-                    video_key=k, chunk_index=row[f"videos/{k}/chunk_index"], file_index=row[f"videos/{k}/file_index"]
-                )
-                videos[k] = (root / rel, float(row[f"videos/{k}/from_timestamp"]), float(row[f"videos/{k}/to_timestamp"]))
-            episodes.append(
-                _EpisodeMeta(int(row["episode_index"]), int(row["length"]), tuple(row.get("tasks") or ()), root / data, videos)
+    for row in meta.episodes.select_columns(columns).to_list():
+        data = meta.data_path.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
+        videos = {}
+        for k in video_keys:
+            rel = meta.video_path.format(
+                video_key=k, chunk_index=row[f"videos/{k}/chunk_index"], file_index=row[f"videos/{k}/file_index"]
             )
-    return episodes
+            videos[k] = (root / rel, float(row[f"videos/{k}/from_timestamp"]), float(row[f"videos/{k}/to_timestamp"]))
+        episodes.append(
+            _EpisodeMeta(int(row["episode_index"]), int(row["length"]), tuple(row.get("tasks") or ()), root / data, videos)
+        )
+    return replace(dataset, episodes=tuple(sorted(episodes, key=lambda e: e.index)))
 
 
-def _load_v2(root: Path, info: dict) -> list[_EpisodeMeta]:
+def _load_v2(root: Path, info: dict) -> _Dataset:
+    """v2.0/v2.1, which lerobot 0.6.1 refuses: ``info.json`` and ``meta/episodes.jsonl``."""
+    info_path = root / "meta" / "info.json"
+    video_keys = tuple(k for k, ft in info["features"].items() if ft.get("dtype") == "video")
+    if video_keys and not info.get("video_path"):
+        raise SourceError("features list video keys but info.json has no video_path", path=str(info_path))
     path = root / "meta" / "episodes.jsonl"
     chunks_size = int(info.get("chunks_size", 1000))
-    video_keys = [k for k, ft in info["features"].items() if ft.get("dtype") == "video"]
     episodes = []
     for row in _read_jsonl(path):
         _require(row, ("episode_index", "length"), path)
@@ -148,31 +206,53 @@ def _load_v2(root: Path, info: dict) -> list[_EpisodeMeta]:
             for k in video_keys
         }
         episodes.append(_EpisodeMeta(idx, int(row["length"]), tuple(row.get("tasks") or ()), root / data, videos))
-    return episodes
-
-
-def load_dataset(root: Path) -> _Dataset:
-    """The dataset's metadata: version, fps, video keys and every episode's files."""
-    info_path = root / "meta" / "info.json"
-    info = _read_json(info_path)
-    _require(info, ("codebase_version", "fps", "features", "data_path"), info_path)
-    version = str(info["codebase_version"])
-    video_keys = tuple(k for k, ft in info["features"].items() if ft.get("dtype") == "video")
-    if video_keys and not info.get("video_path"):
-        raise SourceError("features list video keys but info.json has no video_path", path=str(info_path))
-    if version.startswith("v3."):
-        episodes = _load_v3(root, info)
-    elif version in ("v2.0", "v2.1"):
-        episodes = _load_v2(root, info)
-    else:
-        raise SourceError(f"unsupported codebase_version {version!r} (reads v2.0, v2.1 and v3.x)", path=str(info_path))
     return _Dataset(
-        version=version,
+        version=str(info["codebase_version"]),
         fps=float(info["fps"]),
         robot_type=info.get("robot_type"),
         video_keys=video_keys,
         episodes=tuple(sorted(episodes, key=lambda e: e.index)),
     )
+
+
+def _read_metadata(root: Path) -> _Dataset:
+    info_path = root / "meta" / "info.json"
+    info = _read_json(info_path)
+    _require(info, ("codebase_version", "fps", "features", "data_path"), info_path)
+    version = str(info["codebase_version"])
+    if version.startswith("v3."):
+        return _load_v3(root, info)
+    if version in ("v2.0", "v2.1"):
+        return _load_v2(root, info)
+    raise SourceError(f"unsupported codebase_version {version!r} (reads v2.0, v2.1 and v3.x)", path=str(info_path))
+
+
+# Loaded metadata, per process, keyed on the root and the size and mtime of every file under meta/:
+# a pipeline that lists one dataset twice (two cameras, two embodiment names) or rebuilds its
+# sources loads it once, and any change to the metadata on disk is a new key.
+_LOADED: OrderedDict[tuple, _Dataset] = OrderedDict()
+_LOADED_MAX = 8
+
+
+def _metadata_signature(root: Path) -> tuple:
+    files = sorted(p for p in (root / "meta").rglob("*") if p.is_file())
+    stats = [(p.relative_to(root).as_posix(), p.stat()) for p in files]
+    return (str(root.resolve()), *((name, st.st_size, st.st_mtime_ns) for name, st in stats))
+
+
+def load_dataset(root: Path) -> _Dataset:
+    """The dataset's metadata: version, fps, video keys and every episode's files.
+
+    ``info.json`` is read first, directly, for its codebase version: v3.x goes to lerobot's
+    loader, v2.x to the jsonl reader."""
+    key = _metadata_signature(root)
+    dataset = _LOADED.pop(key, None)
+    if dataset is None:
+        dataset = _read_metadata(root)
+    _LOADED[key] = dataset
+    while len(_LOADED) > _LOADED_MAX:
+        _LOADED.popitem(last=False)
+    return dataset
 
 
 def _episode_rows(meta: _EpisodeMeta, version: str, episode_id: str) -> dict[str, np.ndarray]:
@@ -218,7 +298,10 @@ def _episode_rows(meta: _EpisodeMeta, version: str, episode_id: str) -> dict[str
         raise SourceError(
             "frame_index is not 0..length-1 (missing or duplicated rows)", path=str(path), episode=episode_id
         )
-    return {k: v[order] for k, v in rows.items()}
+    out = {k: v[order] for k, v in rows.items()}
+    for arr in out.values():  # shared by the episode's cameras: an in-place edit would leak across them
+        arr.setflags(write=False)
+    return out
 
 
 class LeRobotSource(Source):
@@ -231,9 +314,30 @@ class LeRobotSource(Source):
     kind = "lerobot"
     Options = LeRobotOptions
 
+    # Each camera of an episode is its own Episode, opened one after the other in listing order:
+    # the episode's parquet rows are kept for the next camera instead of being read again.
+    _ROWS_KEPT = 2
+
+    def __init__(self, options: SourceOptions, source_index: int = 0):
+        super().__init__(options, source_index)
+        self._rows: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+
     @cached_property
     def dataset(self) -> _Dataset:
         return load_dataset(self.root)
+
+    @cached_property
+    def _by_index(self) -> dict[int, _EpisodeMeta]:
+        return {e.index: e for e in self.dataset.episodes}
+
+    def _episode_rows(self, meta: _EpisodeMeta, episode_id: str) -> dict[str, np.ndarray]:
+        rows = self._rows.pop(meta.index, None)
+        if rows is None:
+            rows = _episode_rows(meta, self.dataset.version, episode_id)
+        self._rows[meta.index] = rows
+        while len(self._rows) > self._ROWS_KEPT:
+            self._rows.popitem(last=False)
+        return rows
 
     def _cameras(self) -> list[str]:
         keys = self.dataset.video_keys
@@ -292,11 +396,10 @@ class LeRobotSource(Source):
         index_str, cam = ref.key.split(":", 1)
         ds = self.dataset
         eid = self.episode_id(int(index_str), cam)
-        matches = [e for e in ds.episodes if e.index == int(index_str)]
-        if not matches or cam not in ds.video_keys:
+        meta = self._by_index.get(int(index_str))
+        if meta is None or cam not in ds.video_keys:
             raise SourceError("no such episode or video key in the metadata", path=str(self.root), episode=eid)
-        meta = matches[0]
-        rows = _episode_rows(meta, ds.version, eid)
+        rows = self._episode_rows(meta, eid)
         ts = rows["timestamp"].astype(np.float64)
         video, from_s, to_s = meta.videos[cam]
         if np.isfinite(to_s) and ts[-1] + from_s >= to_s + self.options.tolerance_s:

@@ -1,0 +1,88 @@
+"""``uniskill-data cache info|prune``: look at and trim the depth cache."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import time
+
+from uniskill_data.errors import ConfigError
+
+_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+
+
+def parse_size(text: str) -> int:
+    """``500M``, ``10G``, ``1.5GB``, ``2048`` (bytes) -> bytes (binary units)."""
+    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([kmgt]?)(?:i?b)?\s*", text.lower())
+    if not m:
+        raise ConfigError(f"--max-size {text!r}: expected a size such as 500M, 10G or 2048")
+    return int(float(m.group(1)) * _UNITS[m.group(2)])
+
+
+def human(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if abs(n) < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} GiB"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "cache",
+        help="inspect or trim the depth cache",
+        description="The depth cache holds one depth map per unique stored frame, per model and resolution "
+        "(default ~/.cache/uniskill-data/depth; $UNISKILL_CACHE/depth when UNISKILL_CACHE is set).",
+    )
+    sub = parser.add_subparsers(dest="cache_command", required=True, metavar="ACTION")
+
+    info = sub.add_parser("info", help="entries and size, per model / resolution")
+    info.add_argument("--cache", metavar="DIR", help="cache directory (default: see `cache --help`)")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(func=run_info)
+
+    prune = sub.add_parser("prune", help="remove entries (criteria combine)")
+    prune.add_argument("--cache", metavar="DIR", help="cache directory (default: see `cache --help`)")
+    prune.add_argument("--older-than", type=float, metavar="DAYS", help="entries not used for DAYS days")
+    prune.add_argument("--max-size", metavar="SIZE", help="then least recently used until at most SIZE (e.g. 20G)")
+    prune.add_argument("--model", metavar="FINGERPRINT", help="entries of this model (fingerprint or prefix)")
+    prune.add_argument("--all", action="store_true", help="every entry")
+    prune.add_argument("--dry-run", action="store_true", help="say what would be removed, remove nothing")
+    prune.set_defaults(func=run_prune)
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from uniskill_data.depth_cache import DepthCache
+
+    with DepthCache(args.cache) as cache:
+        info = cache.info()
+    if args.json:
+        print(json.dumps(info.to_dict(), indent=2))
+        return 0
+    print(f"{info.path}: {info.entries} depth maps, {human(info.bytes)} ({human(info.file_bytes)} on disk)")
+    for s in info.spaces:
+        used = time.strftime("%Y-%m-%d %H:%M", time.localtime(s.last_used))
+        print(f"  model {s.model[:12]}  resolution {s.resolution}  {s.variant}: "
+              f"{s.entries} maps, {human(s.bytes)}, last used {used}")
+    return 0
+
+
+def run_prune(args: argparse.Namespace) -> int:
+    from uniskill_data.depth_cache import DepthCache
+
+    if args.older_than is not None and args.older_than < 0:
+        raise ConfigError(f"--older-than {args.older_than}: must be >= 0 days")
+    max_bytes = parse_size(args.max_size) if args.max_size is not None else None
+    with DepthCache(args.cache) as cache:
+        result = cache.prune(
+            older_than_s=args.older_than * 86400 if args.older_than is not None else None,
+            max_bytes=max_bytes,
+            model=args.model,
+            everything=args.all,
+            dry_run=args.dry_run,
+        )
+        path = cache.path
+    verb = "would remove" if args.dry_run else "removed"
+    print(f"{path}: {verb} {result.removed} depth maps ({human(result.freed_bytes)}); {result.remaining} left")
+    return 0

@@ -1,0 +1,492 @@
+"""The ``depth`` stage: Depth-Anything-V2 depth for every stored frame, computed once, cached.
+
+Each stored frame gets a depth map of the same size, stored beside it in the shard as
+``{key}.{i:06d}.depth.png``: relative inverse depth (larger = nearer), min-max normalised per
+frame to [0, 1] as the official UniSkill code does, quantised to a 16-bit grey PNG
+(``round(d * 65535)``, so at most 1/131070 absolute error).
+
+The stage runs in one place, the build's main process, and feeds the shard writers: a model per
+worker process would multiply its memory (weights plus activations) and make the workers fight
+over the same cores or GPU. Frames are batched across episodes; only cache misses reach the
+model, and each unique frame is inferred once per build however many episodes or pairs use it.
+The model is loaded on the first miss, so a fully warm rebuild never loads it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from collections import deque
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from itertools import islice
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from uniskill_data.depth_cache import CachedDepth, CacheSpace, DepthCache, frame_key
+from uniskill_data.errors import MissingDependencyError, UniskillError
+from uniskill_data.shards.sample import EpisodeSample
+from uniskill_data.stages.transforms import decode_frame
+
+if TYPE_CHECKING:
+    import torch
+
+
+DEPTH_SUFFIX = "depth.png"  # per-frame member suffix in the shard: {key}.{i:06d}.depth.png
+PNG16_MAX = 65535
+PNG16_MAX_ERROR = 0.5 / PNG16_MAX  # = 1/131070, the worst rounding error of the stored value
+# Bump when the post-processing below changes: it is part of every cache key.
+NORMALISATION = "bilinear-minmax-v1"
+HF_REPO = "depth-anything/Depth-Anything-V2-Small-hf"
+FLAT_RELATIVE_SPAN = 1e-5  # a frame whose prediction varies less than this (relative) is flat
+WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin")
+_FINGERPRINTED = re.compile(r"(config\.json|preprocessor_config\.json|.*\.safetensors|.*\.safetensors\.index\.json|.*\.bin)")
+
+
+class DepthModelError(UniskillError):
+    """The depth checkpoint is missing, incomplete or not loadable; the message says how to get it."""
+
+
+class DepthError(UniskillError):
+    """The depth stage cannot process a sample; the message names the sample and frame."""
+
+
+class DepthConfig(BaseModel):
+    """Pipeline key ``depth:``. Without it, no depth is computed."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: Path = Field(description=f"Local directory with a transformers checkpoint of {HF_REPO}.")
+    resolution: int = Field(default=518, ge=14, le=2044, description="Model input size, a multiple of 14.")
+    batch_size: int = Field(default=8, ge=1, le=4096, description="Frames per forward pass (across episodes).")
+    device: str = Field(default="auto", description="auto (cuda if available, else cpu), cpu, cuda, cuda:N, mps.")
+    precision: Literal["auto", "fp32", "fp16", "bf16"] = Field(
+        default="auto", description="auto: fp16 on cuda, fp32 elsewhere."
+    )
+    store: Literal["png16"] = Field(default="png16", description="uint16 grey PNG of the [0, 1] value.")
+    threads: int | None = Field(
+        default=None, ge=1, le=1024,
+        description="CPU inference threads (default: all cores). Lower it when other processes share the "
+        "cores: torch's threads stall each other when oversubscribed.",
+    )
+
+    @field_validator("model", mode="before")
+    @classmethod
+    def _expand(cls, v: Any) -> Any:
+        return Path(v).expanduser() if isinstance(v, str | Path) else v
+
+    @field_validator("resolution")
+    @classmethod
+    def _multiple_of_14(cls, v: int) -> int:
+        if v % 14:
+            lo, hi = v // 14 * 14, (v // 14 + 1) * 14
+            raise ValueError(f"must be a multiple of 14 (the ViT patch size), got {v}; use {max(lo, 14)} or {hi}")
+        return v
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
+            raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
+        return v
+
+
+# --- storage -----------------------------------------------------------------------------------
+
+
+def encode_depth(depth01: np.ndarray) -> bytes:
+    """float [0, 1] HxW -> 16-bit grey PNG (``round(d * 65535)``)."""
+    q = np.clip(np.rint(np.asarray(depth01, dtype=np.float64) * PNG16_MAX), 0, PNG16_MAX).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", q, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise DepthError(f"cv2 failed to encode a {q.shape} depth map as PNG")
+    return buf.tobytes()
+
+
+def decode_depth(blob: bytes) -> np.ndarray:
+    """A stored ``.depth.png`` -> float32 HxW in [0, 1] (relative inverse depth, larger = nearer)."""
+    arr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if arr is None or arr.dtype != np.uint16 or arr.ndim != 2:
+        got = "undecodable bytes" if arr is None else f"{arr.dtype} array of shape {arr.shape}"
+        raise DepthError(f"not a 16-bit grey depth PNG ({got})")
+    return arr.astype(np.float32) / np.float32(PNG16_MAX)
+
+
+# --- the checkpoint ----------------------------------------------------------------------------
+
+
+def check_model_dir(path: Path) -> Path:
+    """Fail early, and say how to get the weights, if ``path`` is not a complete checkpoint."""
+    how = (
+        f"get it on a machine with internet with `hf download {HF_REPO} --local-dir {path}` "
+        "(pip install huggingface_hub), copy the folder here and set depth.model to it"
+    )
+    if not path.is_dir():
+        raise DepthModelError(f"depth.model: no model directory at {path}; {how}")
+    missing = [n for n in ("config.json", "preprocessor_config.json") if not (path / n).is_file()]
+    if not any((path / n).is_file() for n in WEIGHT_FILES):
+        missing.append(" or ".join(WEIGHT_FILES[:1] + WEIGHT_FILES[2:]))
+    if missing:
+        raise DepthModelError(f"depth.model: {path} is not a complete checkpoint (missing {', '.join(missing)}); {how}")
+    return path
+
+
+def model_fingerprint(path: Path) -> str:
+    """sha256 over the checkpoint's config, processor config and weight files (names and bytes).
+    About 0.3 s for the 99 MB Small checkpoint, once per build."""
+    files = sorted(p for p in check_model_dir(path).iterdir() if p.is_file() and _FINGERPRINTED.fullmatch(p.name))
+    h = hashlib.sha256()
+    for p in files:
+        h.update(p.name.encode() + b"\0")
+        with p.open("rb") as f:
+            while chunk := f.read(1 << 22):
+                h.update(chunk)
+        h.update(b"\0")
+    return h.hexdigest()[:32]
+
+
+def resolve_device(device: str, precision: str) -> tuple[str, str]:
+    """(torch device, precision) for the config: auto -> cuda + fp16 when available, else cpu + fp32."""
+    import torch
+
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise DepthModelError(f"depth.device: {device} asked for, but torch sees no CUDA device; use auto or cpu")
+    if device == "mps" and not torch.backends.mps.is_available():
+        raise DepthModelError("depth.device: mps asked for, but it is not available; use auto or cpu")
+    if precision == "auto":
+        precision = "fp16" if device.startswith("cuda") else "fp32"
+    if precision == "fp16" and device == "cpu":
+        raise DepthModelError("depth.precision: fp16 is not supported on cpu; use fp32 or bf16")
+    return device, precision
+
+
+# PIL resample codes (what preprocessor_config.json holds) -> torchvision interpolation names.
+_INTERPOLATION = {0: "NEAREST", 2: "BILINEAR", 3: "BICUBIC"}
+_DTYPES = {"fp32": "float32", "fp16": "float16", "bf16": "bfloat16"}
+
+
+def _constrain_to_multiple(value: float, multiple: int) -> int:
+    return max(multiple, round(value / multiple) * multiple)
+
+
+@dataclass
+class DepthModel:
+    """A loaded checkpoint and its preprocessing, read from the checkpoint's image processor.
+
+    Preprocessing is done here in torch on the model's device (one batched resize and normalise)
+    and matches ``processor(images, size=resolution)`` exactly: the same torchvision resize
+    (interpolation and antialias as the processor sets them), the same fused rescale+normalise.
+    """
+
+    module: Any
+    device: str
+    precision: str
+    resolution: int
+    mean: list[float]  # per channel, in 0..255 units (rescale fused in, as the processor does)
+    std: list[float]
+    interpolation: Any
+    keep_aspect_ratio: bool
+    multiple: int
+    forward_passes: int = 0
+    frames_inferred: int = 0
+
+    def input_size(self, height: int, width: int) -> tuple[int, int]:
+        """The processor's output size for a frame: ``resolution`` square, or (keep_aspect_ratio)
+        the side scaled least, both snapped to the nearest multiple of ``multiple``."""
+        sh, sw = self.resolution / height, self.resolution / width
+        if self.keep_aspect_ratio:
+            if abs(1 - sw) < abs(1 - sh):
+                sh = sw
+            else:
+                sw = sh
+        return _constrain_to_multiple(sh * height, self.multiple), _constrain_to_multiple(sw * width, self.multiple)
+
+    def preprocess(self, frames: list[np.ndarray]) -> torch.Tensor:
+        """Same-shape RGB uint8 frames -> pixel_values (N, 3, H, W) on the device, model dtype."""
+        import torch
+        from torchvision.transforms.v2 import functional as tvF
+
+        batch = torch.from_numpy(np.stack(frames)).to(self.device).permute(0, 3, 1, 2)
+        size = list(self.input_size(*batch.shape[-2:]))
+        resized = tvF.resize(batch, size, interpolation=self.interpolation, antialias=True)
+        pixels = tvF.normalize(resized.to(torch.float32), self.mean, self.std, inplace=True)
+        return pixels.to(self._dtype())
+
+    def forward(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        """The bare model: pixel_values -> predicted relative inverse depth (N, h, w), float32."""
+        import torch
+
+        with torch.inference_mode():
+            out = self.module(pixel_values=pixel_values).predicted_depth
+        self.forward_passes += 1
+        self.frames_inferred += int(pixel_values.shape[0])
+        return out.float()
+
+    def infer(self, frames: list[np.ndarray], pool: ThreadPoolExecutor | None = None) -> list[CachedDepth]:
+        """Same-shape RGB frames -> stored depth (resized to the frame size, min-max to [0, 1]).
+        PNG encoding runs on ``pool`` if given (cv2 releases the GIL)."""
+        import torch
+        import torch.nn.functional as F
+
+        h, w = frames[0].shape[:2]
+        raw = self.forward(self.preprocess(frames))
+        with torch.inference_mode():
+            shrinking = raw.shape[-2] * raw.shape[-1] > h * w
+            depth = F.interpolate(raw[:, None], size=(h, w), mode="bilinear", align_corners=False,
+                                  antialias=shrinking)[:, 0]
+            lo = depth.amin(dim=(1, 2), keepdim=True)
+            hi = depth.amax(dim=(1, 2), keepdim=True)
+            span = hi - lo
+            # A flat prediction has no relative depth: store zeros rather than divide by zero or
+            # stretch float rounding (a few ulps from the resize) to the full [0, 1].
+            varied = span > FLAT_RELATIVE_SPAN * torch.maximum(hi.abs(), lo.abs())
+            depth01 = torch.where(varied, (depth - lo) / torch.where(varied, span, 1.0), 0.0)
+            lo, hi = lo.flatten().tolist(), torch.where(varied, hi, lo).flatten().tolist()
+            depth01 = depth01.cpu().numpy()
+        blobs = list(pool.map(encode_depth, depth01)) if pool is not None else [encode_depth(d) for d in depth01]
+        return [CachedDepth(blob, float(a), float(b), float(d.mean())) for blob, d, a, b in zip(blobs, depth01, lo, hi)]
+
+    def _dtype(self):
+        import torch
+
+        return getattr(torch, _DTYPES[self.precision])
+
+
+def load_depth_model(config: DepthConfig) -> DepthModel:
+    """Load the checkpoint in ``config.model`` through transformers, offline."""
+    path = check_model_dir(config.model)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # never reach for the hub, whatever the path says
+    try:
+        import torch
+        from torchvision.transforms.v2 import InterpolationMode
+        from transformers import AutoImageProcessor, AutoModelForDepthEstimation
+    except ImportError as exc:
+        raise MissingDependencyError(
+            f"the depth stage needs torch, torchvision and transformers ({exc}); pip install uniskill-data"
+        ) from None
+    device, precision = resolve_device(config.device, config.precision)
+    if device == "cpu":
+        torch.set_num_threads(config.threads or _cpu_threads())
+    try:
+        processor = AutoImageProcessor.from_pretrained(str(path), local_files_only=True)
+        module = AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True)
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        raise DepthModelError(f"depth.model: cannot load the checkpoint in {path}: {exc}") from None
+    settings = {k: getattr(processor, k, None) for k in ("do_resize", "do_rescale", "do_normalize", "do_pad",
+                                                         "do_center_crop", "rescale_factor", "image_mean",
+                                                         "image_std", "resample", "keep_aspect_ratio",
+                                                         "ensure_multiple_of")}
+    unsupported = [k for k in ("do_resize", "do_rescale", "do_normalize") if not settings[k]]
+    unsupported += [k for k in ("do_pad", "do_center_crop") if settings[k]]
+    resample = int(settings["resample"]) if settings["resample"] is not None else 2
+    if unsupported or resample not in _INTERPOLATION:
+        raise DepthModelError(
+            f"{path / 'preprocessor_config.json'}: unsupported image processor settings "
+            f"{json.dumps({k: settings[k] for k in unsupported} | {'resample': resample})}; "
+            f"the depth stage expects {HF_REPO}'s (resize, rescale, normalise, no pad or crop)"
+        )
+    scale = 1.0 / float(settings["rescale_factor"])
+    module = module.to(device=device, dtype=getattr(torch, _DTYPES[precision])).eval()
+    return DepthModel(
+        module=module,
+        device=device,
+        precision=precision,
+        resolution=config.resolution,
+        mean=(torch.tensor(settings["image_mean"], device=device) * scale).tolist(),
+        std=(torch.tensor(settings["image_std"], device=device) * scale).tolist(),
+        interpolation=getattr(InterpolationMode, _INTERPOLATION[resample]),
+        keep_aspect_ratio=bool(settings["keep_aspect_ratio"]),
+        multiple=int(settings["ensure_multiple_of"] or 1),
+    )
+
+
+# --- the stage ---------------------------------------------------------------------------------
+
+
+def _cpu_threads() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _decode_and_key(item: tuple[int, bytes]) -> tuple[np.ndarray, bytes]:
+    i, data = item
+    try:
+        rgb = decode_frame(data)
+    except UniskillError as exc:
+        raise DepthError(f"frame {i}: {exc}") from None
+    return rgb, frame_key(rgb)
+
+
+@dataclass
+class _Pending:
+    """A sample waiting for some of its frames' depth."""
+
+    sample: EpisodeSample
+    depth: list[CachedDepth | None]
+    missing: int = 0
+
+
+@dataclass
+class DepthRange:
+    """Pre-normalisation value range of the model's output over a set of frames."""
+
+    frames: int = 0
+    flat_frames: int = 0
+    raw_min: float = float("inf")
+    raw_max: float = float("-inf")
+    mean_sum: float = 0.0
+
+    def add(self, d: CachedDepth) -> None:
+        self.frames += 1
+        self.flat_frames += d.raw_max <= d.raw_min
+        self.raw_min = min(self.raw_min, d.raw_min)
+        self.raw_max = max(self.raw_max, d.raw_max)
+        self.mean_sum += d.mean
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "frames": self.frames,
+            "flat_frames": self.flat_frames,
+            "raw_min": self.raw_min if self.frames else None,
+            "raw_max": self.raw_max if self.frames else None,
+            "mean": self.mean_sum / self.frames if self.frames else None,
+        }
+
+
+@dataclass
+class DepthStage:
+    """Adds ``per_frame["depth.png"]`` and ``meta["depth"]`` to every sample, in order.
+
+    ``process`` is a generator: it holds back a few samples while their frames wait for a batch
+    to fill (at most ``max_pending`` samples and ``batch_size`` decoded frames), so memory stays
+    bounded however long the build. ``stats`` counts ``frames`` (seen), ``computed`` (forward
+    passes per frame) and ``cache_hits`` (served without one, from the cache or from an equal
+    frame earlier in this build): ``frames == computed + cache_hits``. ``ranges`` holds the raw
+    value range per ``meta["source"]``.
+    """
+
+    config: DepthConfig
+    cache_dir: str | Path | None = None
+    max_pending: int = 64
+    model: DepthModel | None = None
+    stats: dict[str, int] = field(default_factory=lambda: {"frames": 0, "computed": 0, "cache_hits": 0})
+    ranges: dict[str, DepthRange] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.fingerprint = model_fingerprint(self.config.model)
+        self.device, self.precision = resolve_device(self.config.device, self.config.precision)
+        self.space = CacheSpace(
+            model=self.fingerprint,
+            resolution=self.config.resolution,
+            variant=f"{NORMALISATION}/{self.config.store}/{self.precision}",
+        )
+        self.cache = DepthCache(self.cache_dir)
+        self._pool: ThreadPoolExecutor | None = None
+
+    def load(self) -> DepthModel:
+        """Load the model now (it is otherwise loaded on the first cache miss)."""
+        if self.model is None:
+            self.model = load_depth_model(self.config)
+        return self.model
+
+    def process(self, samples: Iterable[EpisodeSample]) -> Iterator[EpisodeSample]:
+        pending: deque[_Pending] = deque()
+        queue: list[tuple[bytes, np.ndarray]] = []  # unique missing frames waiting for a forward pass
+        waiting: dict[bytes, list[tuple[_Pending, int]]] = {}  # frame key -> slots it fills
+        for sample in samples:
+            slot = _Pending(sample, [None] * sample.num_frames)
+            pending.append(slot)
+            for i, (rgb, key) in enumerate(self._decoded(sample)):
+                self.stats["frames"] += 1
+                if key in waiting:  # an equal frame is already queued: infer it once
+                    waiting[key].append((slot, i))
+                    slot.missing += 1
+                    self.stats["cache_hits"] += 1
+                    continue
+                hit = self.cache.get(self.space, key)
+                if hit is not None:
+                    slot.depth[i] = hit
+                    self.stats["cache_hits"] += 1
+                    continue
+                if queue and queue[0][1].shape != rgb.shape:  # a batch needs one input shape
+                    self._run(queue, waiting)
+                waiting[key] = [(slot, i)]
+                slot.missing += 1
+                queue.append((key, rgb))
+                if len(queue) >= self.config.batch_size:
+                    self._run(queue, waiting)
+            if len(pending) > self.max_pending:
+                self._run(queue, waiting)
+            yield from self._ready(pending)
+        self._run(queue, waiting)
+        yield from self._ready(pending)
+        self.cache.flush()
+
+    def close(self) -> None:
+        self.cache.close()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def _decoded(self, sample: EpisodeSample) -> Iterator[tuple[np.ndarray, bytes]]:
+        """(RGB, content key) per stored frame, decoded and hashed on the thread pool a chunk
+        at a time, so a long episode is never held decoded in full."""
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=_cpu_threads(), thread_name_prefix="depth-io")
+        frames = iter(enumerate(sample.frames))
+        while chunk := list(islice(frames, 64)):
+            try:
+                yield from self._pool.map(_decode_and_key, chunk)
+            except UniskillError as exc:
+                raise DepthError(f"sample {sample.key}: {exc}") from None
+
+    def report(self) -> dict[str, Any]:
+        """For the manifest: the counters, the cache key parts and the value range per source."""
+        return {
+            **self.stats,
+            "model": self.fingerprint,
+            "resolution": self.config.resolution,
+            "variant": self.space.variant,
+            "ranges": {source: r.to_dict() for source, r in sorted(self.ranges.items())},
+        }
+
+    def _run(self, queue: list[tuple[bytes, np.ndarray]], waiting: dict[bytes, list[tuple[_Pending, int]]]) -> None:
+        if not queue:
+            return
+        results = self.load().infer([rgb for _, rgb in queue], self._pool)
+        self.cache.put_many(self.space, [(key, d) for (key, _), d in zip(queue, results)])
+        self.stats["computed"] += len(queue)
+        for (key, _), d in zip(queue, results):
+            for slot, i in waiting.pop(key):
+                slot.depth[i] = d
+                slot.missing -= 1
+        queue.clear()
+
+    def _ready(self, pending: deque[_Pending]) -> Iterator[EpisodeSample]:
+        while pending and pending[0].missing == 0:
+            slot = pending.popleft()
+            yield self._finish(slot)
+
+    def _finish(self, slot: _Pending) -> EpisodeSample:
+        sample = slot.sample
+        episode = DepthRange()
+        source = self.ranges.setdefault(str(sample.meta.get("source", "")), DepthRange())
+        for d in slot.depth:
+            episode.add(d)
+            source.add(d)
+        sample.per_frame[DEPTH_SUFFIX] = [d.blob for d in slot.depth]
+        sample.meta["depth"] = {
+            "store": self.config.store,
+            "resolution": self.config.resolution,
+            "model": self.fingerprint,
+            **episode.to_dict(),
+        }
+        return sample
