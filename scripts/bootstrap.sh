@@ -2,9 +2,11 @@
 # Set up everything `make demo` and `make test` need, idempotently, on a fresh machine:
 #   1. Debian packages (Mesa EGL/OSMesa for headless MuJoCo rendering), only when missing;
 #   2. a Python 3.12 interpreter (pyenv's, or the system's);
-#   3. a virtualenv kept OUTSIDE the clone, keyed by the hash of the lock file, so every clone
-#      on this machine (CI included) reuses it; `.venv` in the repo root links to it;
-#   4. the locked dependencies (requirements.lock, exact versions and hashes) and this package.
+#   3. a virtualenv kept OUTSIDE the clone, keyed by the hash of the lock file, holding the locked
+#      dependencies (requirements.lock, exact versions and hashes), so every clone on this
+#      machine (CI included) reuses it;
+#   4. `.venv` in the repo root: a thin per-clone overlay on it that adds this clone's source and
+#      the `uniskill-data` command.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -68,9 +70,38 @@ if [ ! -f "$STAMP" ]; then
   flock -u 9
 fi
 
-# The package itself, editable, pointing at THIS clone (cheap; re-run every time so a venv
-# shared between clones always runs the code of the clone that invoked make).
-"$VENV/bin/uv" pip install -q --python "$VENV/bin/python" --no-deps -e . >&2
+# Earlier versions installed the package itself into the shared env (editable); drop that.
+if ls "$VENV"/lib/python3.12/site-packages/__editable__*uniskill_data* >/dev/null 2>&1; then
+  "$VENV/bin/uv" pip uninstall -q --python "$VENV/bin/python" uniskill-data >&2 || true
+fi
 
-ln -sfn "$VENV" .venv
-log "ready: .venv -> $VENV"
+# --- 4. This clone's .venv: a thin overlay on the shared environment ----------------------
+# The shared venv holds the locked dependencies only; `.venv` is a tiny per-clone venv whose
+# site-packages pulls in the shared one (a .pth running site.addsitedir) and this clone's source
+# (a path .pth), so two clones on one machine never fight over an editable install.
+OVERLAY_ID="$HASH $(pwd)"
+if [ ! -f .venv/.uniskill-overlay ] || [ "$(cat .venv/.uniskill-overlay)" != "$OVERLAY_ID" ]; then
+  rm -rf .venv.tmp
+  "$PY" -m venv --without-pip .venv.tmp
+  SITE=$(echo .venv.tmp/lib/python3.12/site-packages)
+  SHARED_SITE="$VENV/lib/python3.12/site-packages"
+  echo "import site; site.addsitedir('$SHARED_SITE')" > "$SITE/00_uniskill_shared_env.pth"
+  pwd > "$SITE/uniskill_data_clone.pth"
+  cat > .venv.tmp/bin/uniskill-data <<PYEOF
+#!$(pwd)/.venv/bin/python
+import sys
+from uniskill_data.cli import main
+sys.exit(main())
+PYEOF
+  chmod +x .venv.tmp/bin/uniskill-data
+  # The shared env's other tools (rerun, uv, ...) run from there, with their own interpreter.
+  for tool in "$VENV"/bin/*; do
+    name=$(basename "$tool")
+    case "$name" in python*|activate*|pip*|uniskill-data|Activate*) continue ;; esac
+    [ -e ".venv.tmp/bin/$name" ] || ln -s "$tool" ".venv.tmp/bin/$name"
+  done
+  echo "$OVERLAY_ID" > .venv.tmp/.uniskill-overlay
+  rm -rf .venv
+  mv .venv.tmp .venv
+fi
+log "ready: .venv (this clone) on $VENV"
