@@ -20,7 +20,7 @@ from uniskill_data import __version__
 from uniskill_data.build_task import UnitResult, make_sources
 from uniskill_data.config import PipelineConfig
 from uniskill_data.errors import BuildError
-from uniskill_data.shards.layout import JOURNAL, MANIFEST, SHARD_DIR, SHARD_TEMPLATE, TMP_SUFFIX
+from uniskill_data.shards.layout import JOURNAL, MANIFEST, SHARD_DIR
 from uniskill_data.shards.manifest import Manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped

@@ -27,7 +27,6 @@ from functools import lru_cache
 
 import numpy as np
 
-from uniskill_data.errors import SourceError
 
 RAW_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8uc1", "mono16", "16uc1", "32fc1")
 IMAGE_TYPE = "sensor_msgs/msg/Image"

@@ -19,9 +19,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field
+import importlib
+import re
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from uniskill_data.episode import Episode
+from uniskill_data.errors import MissingDependencyError
 
 
 class SourceOptions(BaseModel):
@@ -40,9 +44,31 @@ class SourceOptions(BaseModel):
         default=None, description="Per-source overrides of the pipeline's `pairs:` keys (e.g. k_seconds, skip_front)."
     )
 
+    # Formats with a fixed camera set name it here (a regex over camera names); `cameras:` is
+    # then checked against it, and the error lists what the format has.
+    camera_pattern: ClassVar[str | None] = None
+    camera_help: ClassVar[str] = ""
+
+    @field_validator("cameras")
+    @classmethod
+    def _known_cameras(cls, v: list[str] | None) -> list[str] | None:
+        if v is not None and cls.camera_pattern is not None:
+            bad = [c for c in v if not re.fullmatch(cls.camera_pattern, c)]
+            if bad or not v:
+                raise ValueError(f"{cls.__name__.removesuffix('Options')} cameras are {cls.camera_help}; got {v}")
+        return v
+
     @property
     def label(self) -> str:
         return self.name or self.kind
+
+
+def require(module: str, kind: str, package: str | None = None):
+    """Import a format's optional dependency, or fail that source only, saying what to install."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingDependencyError(f"the {kind} source needs {module}: pip install {package or module}") from None
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from uniskill_data.episode import Episode
 from uniskill_data.image_files import read_image_files
@@ -48,16 +48,9 @@ IMAGE = re.compile(r"^im_(\d+)\.jpg$")
 
 class BridgeOptions(SourceOptions):
     kind: str = "bridge"
+    camera_pattern = r"images\d+"
+    camera_help = "images0, images1, ..."
     state_key: str | None = Field(default="state", description="obs_dict.pkl key for Episode.state (None: no state).")
-
-    @field_validator("cameras")
-    @classmethod
-    def _known_cameras(cls, v: list[str] | None) -> list[str] | None:
-        if v is not None:
-            bad = [c for c in v if not CAMERA.match(c)]
-            if bad or not v:
-                raise ValueError(f"BridgeData cameras are images0, images1, ...; got {v}")
-        return v
 
 
 def _natural(rel: str) -> list:

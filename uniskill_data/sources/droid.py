@@ -39,11 +39,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from uniskill_data.episode import Episode
-from uniskill_data.errors import MissingDependencyError, SourceError
-from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
+from uniskill_data.errors import SourceError
+from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions, require
 from uniskill_data.video import decode_frames
 
 FPS = 15.0
@@ -53,6 +53,8 @@ OUTCOMES = ("success", "failure")
 
 class DroidOptions(SourceOptions):
     kind: str = "droid"
+    camera_pattern = r"wrist|ext1|ext2"
+    camera_help = "wrist, ext1, ext2"
     success_only: bool = Field(default=True, description="Read only <LAB>/success/ (as the official code does).")
     annotations: str | None = Field(
         default=None, description="DROID language annotations JSON (uuid -> language_instruction1..3)."
@@ -67,23 +69,6 @@ class DroidOptions(SourceOptions):
         min_length=1,
         description="trajectory.h5 datasets concatenated (in order) into Episode.state.",
     )
-
-    @field_validator("cameras")
-    @classmethod
-    def _known_cameras(cls, v: list[str] | None) -> list[str] | None:
-        if v is not None:
-            bad = [c for c in v if c not in CAMERAS]
-            if bad or not v:
-                raise ValueError(f"DROID cameras are {', '.join(CAMERAS)}; got {v}")
-        return v
-
-
-def _h5py():
-    try:
-        import h5py
-    except ImportError:
-        raise MissingDependencyError("the droid source needs h5py: pip install h5py") from None
-    return h5py
 
 
 class DroidSource(Source):
@@ -222,7 +207,7 @@ class DroidSource(Source):
         )
 
     def _read_trajectory(self, path: Path, serial: str, episode: str):
-        h5py = _h5py()
+        h5py = require("h5py", "droid")
         if not path.is_file():
             raise SourceError("trajectory.h5 missing", path=str(path), episode=episode)
         try:

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from uniskill_data.episode import Episode
 from uniskill_data.image_files import read_image_files
@@ -54,19 +54,12 @@ ACTION_NAMES = {
 
 class H2OOptions(SourceOptions):
     kind: str = "h2o"
+    camera_pattern = r"cam[0-4]"
+    camera_help = "cam0 ... cam4 (cam4 is egocentric)"
     segments: Literal["train", "val", "test"] | None = Field(
         default=None, description="One episode per action segment of action_<split>.txt; None = whole sequences."
     )
     labels_dir: str = Field(default="label_split", description="Folder of action_{train,val,test}.txt under the root.")
-
-    @field_validator("cameras")
-    @classmethod
-    def _known_cameras(cls, v: list[str] | None) -> list[str] | None:
-        if v is not None:
-            bad = [c for c in v if c not in CAMERAS]
-            if bad or not v:
-                raise ValueError(f"H2O cameras are {', '.join(CAMERAS)}; got {v}")
-        return v
 
 
 def _num(name: str) -> tuple[int, str]:

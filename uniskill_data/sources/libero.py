@@ -31,11 +31,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from uniskill_data.episode import Episode
-from uniskill_data.errors import MissingDependencyError, SourceError
-from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
+from uniskill_data.errors import SourceError
+from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions, require
 
 FPS = 20.0
 CAMERAS = {"agentview": "obs/agentview_rgb", "eye_in_hand": "obs/eye_in_hand_rgb"}
@@ -45,32 +45,17 @@ SUFFIXES = (".hdf5", ".h5")
 
 class LiberoOptions(SourceOptions):
     kind: str = "libero"
+    camera_pattern = r"agentview|eye_in_hand"
+    camera_help = "agentview, eye_in_hand"
     state_keys: list[str] = Field(
         default=["ee_states", "gripper_states"], min_length=1,
         description="obs/<key> datasets concatenated (in order) into Episode.state.",
     )
     chunk_frames: int = Field(default=64, ge=1, description="Frames read from HDF5 per read call.")
 
-    @field_validator("cameras")
-    @classmethod
-    def _known_cameras(cls, v: list[str] | None) -> list[str] | None:
-        if v is not None:
-            bad = [c for c in v if c not in CAMERAS]
-            if bad or not v:
-                raise ValueError(f"LIBERO cameras are {', '.join(CAMERAS)}; got {v}")
-        return v
-
-
-def _h5py():
-    try:
-        import h5py
-    except ImportError:
-        raise MissingDependencyError("the libero source needs h5py: pip install h5py") from None
-    return h5py
-
 
 def _open(path: Path, episode: str | None = None):
-    h5py = _h5py()
+    h5py = require("h5py", "libero")
     try:
         return h5py.File(path, "r")
     except OSError as exc:
