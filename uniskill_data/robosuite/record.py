@@ -1,0 +1,212 @@
+"""Recording scripted robosuite demos as a LeRobot v3.0 dataset, with lerobot's own writer
+(``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` / ``finalize``).
+
+Frames go to lerobot while an attempt runs (its image writer threads overlap PNG writing with
+the simulation); a failed attempt's buffer is discarded. What lerobot has no field for, the
+environment and each episode's seed and start state, goes to two side files under ``meta/``:
+
+- ``meta/robosuite_env.json``: the ``EnvSpec`` (robosuite.make arguments, controller config),
+  the GL backend and package versions;
+- ``meta/robosuite_episodes.jsonl``: one line per kept episode: index, seed, steps, the
+  state-machine phases and the MuJoCo state right after reset.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uniskill_data.errors import MissingDependencyError
+from uniskill_data.robosuite.envs import (
+    CONTROL_FREQ,
+    TASKS,
+    EnvSpec,
+    RobosuiteError,
+    env_spec,
+    make_env,
+    select_gl_backend,
+)
+from uniskill_data.robosuite.rollout import run_attempt
+
+log = logging.getLogger(__name__)
+
+ENV_FILE = "meta/robosuite_env.json"
+EPISODES_FILE = "meta/robosuite_episodes.jsonl"
+ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
+
+
+@dataclass(frozen=True)
+class DemoReport:
+    task: str
+    robot: str
+    attempts: int
+    successes: int
+    frames: int
+    root: Path
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.attempts if self.attempts else 0.0
+
+
+def repo_id(task: str, robot: str) -> str:
+    return f"uniskill/robosuite_{task.lower()}_{robot.lower()}"
+
+
+def state_vector(obs: dict) -> np.ndarray:
+    """eef position (3), eef quaternion xyzw (4), gripper joint positions, arm joint positions."""
+    return np.concatenate(
+        [obs["robot0_eef_pos"], obs["robot0_eef_quat"], obs["robot0_gripper_qpos"], obs["robot0_joint_pos"]]
+    ).astype(np.float32)
+
+
+def _features(spec: EnvSpec, obs: dict) -> dict:
+    n_grip, n_joint = len(obs["robot0_gripper_qpos"]), len(obs["robot0_joint_pos"])
+    state_names = (
+        ["eef_x", "eef_y", "eef_z", "eef_qx", "eef_qy", "eef_qz", "eef_qw"]
+        + [f"gripper_{i}" for i in range(n_grip)]
+        + [f"joint_{i}" for i in range(n_joint)]
+    )
+    features = {
+        f"observation.images.{camera}": {
+            "dtype": "video",
+            "shape": (spec.size, spec.size, 3),
+            "names": ["height", "width", "channels"],
+        }
+        for camera in spec.cameras
+    }
+    features["observation.state"] = {"dtype": "float32", "shape": (len(state_names),), "names": state_names}
+    features["action"] = {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": ACTION_NAMES}
+    return features
+
+
+def import_lerobot_dataset():
+    """lerobot's dataset module needs its `dataset` extra (datasets, pandas, jsonlines) and
+    PyAV < 16 (it uses ``av.option`` and ``Codec.descriptor``, which PyAV 16 removed)."""
+    try:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    except (ImportError, AttributeError) as exc:
+        import av
+
+        raise MissingDependencyError(
+            f"lerobot's LeRobotDataset cannot be imported ({type(exc).__name__}: {exc}); it needs "
+            f"pip install 'lerobot[dataset]==0.6.1' with av>=15,<16 (installed av {av.__version__})"
+        ) from exc
+    return LeRobotDataset
+
+
+def record_demos(
+    task: str,
+    robot: str,
+    episodes: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    cameras: list[str] = ("agentview", "robot0_eye_in_hand"),
+    size: int = 128,
+    max_steps: int | None = None,
+    max_attempts: int | None = None,
+) -> DemoReport:
+    """Run seeded scripted attempts until ``episodes`` succeed (or ``max_attempts``, default
+    3 x episodes + 5, run out) and write the successful ones to a LeRobot dataset at ``out``."""
+    LeRobotDataset = import_lerobot_dataset()
+    os.environ.setdefault("SVT_LOG", "1")  # libsvtav1 (lerobot's encoder) prints its config otherwise
+    root = Path(out)
+    if episodes < 1:
+        raise RobosuiteError(f"--episodes must be at least 1, got {episodes}")
+    if root.exists() and any(root.iterdir()):
+        raise RobosuiteError(f"output directory {root} already exists and is not empty; choose a new --out")
+    spec = env_spec(task, robot, cameras=list(cameras), size=size, render=True, model_seed=seed)
+    instruction = TASKS[task].instruction
+    max_steps = max_steps or TASKS[task].horizon
+    max_attempts = max_attempts or 3 * episodes + 5
+    env = make_env(spec)
+    probe = env.reset()
+    if root.exists():
+        root.rmdir()  # lerobot creates the root itself and refuses an existing one
+    dataset = LeRobotDataset.create(
+        repo_id=repo_id(task, robot),
+        fps=CONTROL_FREQ,
+        features=_features(spec, probe),
+        root=root,
+        robot_type=robot.lower(),
+        use_videos=True,
+        image_writer_threads=2,
+    )
+
+    def add(obs: dict, action: np.ndarray) -> None:
+        frame = {f"observation.images.{c}": obs[f"{c}_image"] for c in spec.cameras}
+        frame["observation.state"] = state_vector(obs)
+        frame["action"] = action.astype(np.float32)
+        frame["task"] = instruction
+        dataset.add_frame(frame)
+
+    kept: list[dict] = []
+    attempts = frames = 0
+    try:
+        while len(kept) < episodes and attempts < max_attempts:
+            attempt_seed = seed + attempts
+            attempts += 1
+            attempt = run_attempt(env, task, attempt_seed, max_steps, on_step=add)
+            outcome = "success" if attempt.success else "failure"
+            log.info("%s/%s seed %d: %s in %d steps", task, robot, attempt_seed, outcome, attempt.steps)
+            if not attempt.success or attempt.steps == 0:
+                if dataset.writer.image_writer is not None:
+                    dataset.writer.image_writer.wait_until_done()
+                dataset.clear_episode_buffer(delete_images=True)
+                continue
+            dataset.save_episode()
+            frames += attempt.steps
+            kept.append(
+                {
+                    "episode_index": len(kept),
+                    "seed": attempt_seed,
+                    "steps": attempt.steps,
+                    "phases": attempt.phases,
+                    "initial_state": attempt.initial_state.tolist(),
+                    "final_state": attempt.final_state.tolist(),
+                }
+            )
+    finally:
+        dataset.finalize()
+        env.close()
+    if not kept:
+        shutil.rmtree(root, ignore_errors=True)
+        raise RobosuiteError(
+            f"no successful {task} episode for {robot} in {attempts} attempts (seeds {seed}..{seed + attempts - 1}); "
+            "raise --max-steps or try another --seed"
+        )
+    _remove_empty_dirs(root / "images")  # lerobot's PNG staging area, emptied by its encoder
+    _write_side_files(root, spec, kept)
+    return DemoReport(task, robot, attempts, len(kept), frames, root)
+
+
+def _remove_empty_dirs(path: Path) -> None:
+    if not path.is_dir():
+        return
+    for child in path.iterdir():
+        _remove_empty_dirs(child)
+    if not any(path.iterdir()):
+        path.rmdir()
+
+
+def _write_side_files(root: Path, spec: EnvSpec, kept: list[dict]) -> None:
+    import mujoco
+    import robosuite
+
+    env_info = {
+        "env_spec": spec.model_dump(mode="json"),
+        "gl_backend": select_gl_backend(),
+        "robosuite_version": robosuite.__version__,
+        "mujoco_version": mujoco.__version__,
+    }
+    (root / ENV_FILE).write_text(json.dumps(env_info, indent=2) + "\n")
+    with (root / EPISODES_FILE).open("w") as f:
+        for row in kept:
+            f.write(json.dumps(row) + "\n")
