@@ -105,12 +105,20 @@ def test_bad_pipeline_key_exits_2_naming_it(tmp_path, capsys):
     assert "pairs.per_episod: unknown key" in capsys.readouterr().err
 
 
-def test_console_script_is_installed():
+def test_console_script_builds_with_parallel_workers(video_dir, tmp_path):
+    """The installed command, as a user runs it: spawned workers must not re-run the CLI."""
     import subprocess
 
     exe = REPO / ".venv" / "bin" / "uniskill-data"
     if not exe.exists():
         pytest.skip(".venv not set up by make")
     out = subprocess.run([str(exe), "--help"], capture_output=True, text=True, check=True).stdout
-    for cmd in ("build", "validate", "info", "inspect"):
+    for cmd in ("build", "validate", "info", "inspect", "cache", "robosuite-demos", "robosuite-replay"):
         assert cmd in out
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"sources: [{{kind: video_folder, path: {video_dir['root']}, embodiment: human}}]\nframes: {{size: 32}}\n")
+    res = subprocess.run([str(exe), "build", str(pipe), "--out", str(tmp_path / "ds"), "--workers", "2"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "4 episodes" in res.stdout
+    assert subprocess.run([str(exe), "validate", str(tmp_path / "ds")], capture_output=True).returncode == 0
