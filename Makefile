@@ -15,12 +15,16 @@ test: setup
 	@$(PY) -m pytest -q
 
 ## Re-resolve requirements.lock from pyproject.toml (needs network to PyPI).
-lock:
-	uv pip compile pyproject.toml --extra dev --python-version 3.12 --python-platform x86_64-manylinux_2_28 \
+lock: setup
+	.venv/bin/uv pip compile pyproject.toml --extra dev --python-version 3.12 --python-platform x86_64-manylinux_2_28 \
 	  --override overrides.txt --generate-hashes --no-header -o requirements.lock
 
+## The benchmarks of the README's Performance section (each prints ratios against its own baseline).
 bench: setup
 	@$(PY) bench/build_throughput.py
+	@$(PY) bench/source_throughput.py
+	@$(PY) bench/depth_throughput.py
+	@$(PY) bench/robosuite_demos.py
 
 clean-demo:
 	rm -rf demo_out
