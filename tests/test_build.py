@@ -126,8 +126,25 @@ def test_output_identical_for_any_worker_count(video_dir, tmp_path):
 def test_rerun_without_overwrite_is_a_no_op(video_dir, tmp_path):
     build(video_dir, tmp_path / "a")
     before = tree(tmp_path / "a")
+    stamp = (tmp_path / "a" / "manifest.json").stat().st_mtime_ns
     build(video_dir, tmp_path / "a")
     assert tree(tmp_path / "a") == before
+    assert (tmp_path / "a" / "manifest.json").stat().st_mtime_ns == stamp  # not even rewritten
+
+
+def test_a_torn_journal_line_is_cut_and_the_build_resumes(video_dir, tmp_path):
+    reference = build(video_dir, tmp_path / "ref")
+    out = tmp_path / "torn"
+    build(video_dir, out)
+    journal = out / ".build" / "journal.jsonl"
+    lines = journal.read_text().splitlines()
+    assert len(lines) >= 3
+    # A kill mid-append: line 2 half written, nothing after it; the manifest never came.
+    journal.write_text("\n".join(lines[:1]) + "\n" + lines[1][: len(lines[1]) // 2])
+    (out / "manifest.json").unlink()
+    again = build(video_dir, out)
+    assert again.model_dump() == reference.model_dump()
+    assert all(json.loads(x) for x in journal.read_text().splitlines())  # readable to the end
 
 
 def test_changed_pipeline_refuses_to_mix(video_dir, tmp_path):

@@ -50,6 +50,7 @@ def test_cold_build_infers_each_unique_frame_once(depth_build):
     assert d["computed"] == len(unique) and d["cache_hits"] == d["frames"] - len(unique)
     for ep in eps:
         assert len(ep.per_frame["depth.png"]) == len(ep.frames)
+    assert cold.sources[0].skipped == 4 and len(cold.report.skipped) == 4  # read-ahead counts each once
     stats = cold.sources[0].extra["depth"]
     assert stats["raw_min"] <= stats["raw_max"]
 

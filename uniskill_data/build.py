@@ -17,11 +17,11 @@ from dataclasses import asdict
 from pathlib import Path
 
 from uniskill_data import __version__
-from uniskill_data.build_task import UnitResult, make_sources
+from uniskill_data.build_task import make_sources
 from uniskill_data.config import PipelineConfig
-from uniskill_data.errors import BuildError
+from uniskill_data.errors import BuildError, ShardError
 from uniskill_data.shards.layout import JOURNAL, MANIFEST, SHARD_DIR
-from uniskill_data.shards.manifest import Manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
+from uniskill_data.shards.manifest import Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
 from uniskill_data.stats import BuildStats
@@ -71,6 +71,13 @@ class _Journal:
                 break  # a line torn by a kill: everything before it is intact
         return lines
 
+    def rewrite(self, lines: list[dict]) -> None:
+        """Replace the journal by exactly ``lines`` (atomically), dropping any torn tail."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text("".join(json.dumps(x, sort_keys=True) + "\n" for x in lines))
+        os.replace(tmp, self.path)
+
     def append(self, entry: dict) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "a") as f:
@@ -88,7 +95,8 @@ def _file_sha256(path: Path) -> str:
 
 
 def _prepare_out(out: Path, phash: str, overwrite: bool, journal: _Journal) -> list[dict]:
-    """Decide between a fresh build and a resume; returns the journal lines to resume from."""
+    """Decide between a fresh build and a resume; returns the intact journal lines to resume from.
+    Touches nothing a finished dataset's readers use (the manifest) unless work remains."""
     if overwrite and out.exists():
         for name in (MANIFEST, SHARD_DIR, ".build"):
             p = out / name
@@ -102,24 +110,22 @@ def _prepare_out(out: Path, phash: str, overwrite: bool, journal: _Journal) -> l
             f"{out} holds a partial build of a different pipeline, tool version or input list; "
             "pass --overwrite to discard it, or choose another --out"
         )
-    if (out / MANIFEST).exists():
-        (out / MANIFEST).unlink()  # rebuilding the tail: the old manifest must not outlive it
     # Keep the journaled shards that are intact; drop everything after the first bad one.
     good = []
     for line in lines:
-        p = out / line["shard"]["path"]
-        if p.exists() and p.stat().st_size == line["shard"]["bytes"] and _file_sha256(p) == line["shard"]["sha256"]:
-            good.append(line)
-        else:
-            log.warning("journaled shard %s is missing or changed; rebuilding from there", p)
-            break
-    keep = {line["shard"]["path"] for line in good}
+        shard = line.get("shard")
+        if shard is not None:
+            p = out / shard["path"]
+            if not (p.exists() and p.stat().st_size == shard["bytes"] and _file_sha256(p) == shard["sha256"]):
+                log.warning("journaled shard %s is missing or changed; rebuilding from there", p)
+                break
+        good.append(line)
+    keep = {line["shard"]["path"] for line in good if line.get("shard")}
     for p in sorted((out / SHARD_DIR).glob("*")) if (out / SHARD_DIR).exists() else []:
-        rel = p.relative_to(out).as_posix()
-        if rel not in keep:
+        if p.relative_to(out).as_posix() not in keep:
             p.unlink()
-    if len(good) != len(lines):
-        journal.path.write_text("".join(json.dumps(x, sort_keys=True) + "\n" for x in good))
+    if lines or journal.path.exists():
+        journal.rewrite(good)  # also cuts a line torn by a kill, so later appends stay readable
     return good
 
 
@@ -150,18 +156,28 @@ def run_build(
             for o in cfg.sources
         ]
     )
-    skipped: list[tuple[int, SkipEntry]] = []  # (unit or -1 for listing, entry)
+    skipped: list[tuple[int, SkipEntry]] = []  # (unit, entry), in unit order
+    depth_counts = {"frames": 0, "computed": 0, "cache_hits": 0}
     start, shards = 0, []
     if resumed:
         last = resumed[-1]
         start = last["next_unit"]
         stats = BuildStats.from_json(last["stats"])
         skipped = [(u, SkipEntry.model_validate(e)) for u, e in last["skipped"]]
-        shards = [ShardInfo(**line["shard"]) for line in resumed]
+        depth_counts = dict(last.get("depth") or depth_counts)
+        shards = [ShardInfo(**line["shard"]) for line in resumed if line.get("shard")]
+        if start == len(refs) and (out / MANIFEST).exists():
+            try:
+                manifest, _ = load_manifest(out)
+                log.info("%s is complete and intact; nothing to do", out)
+                return manifest
+            except ShardError:
+                pass  # rewrite it below
         log.info("resuming %s after %d complete shards (%d/%d episodes done)", out, len(shards), start, len(refs))
     else:
         for si, entry in listing_skips:
             stats.add_skip(si)
+    (out / MANIFEST).unlink(missing_ok=True)  # work remains: no manifest may outlive the old tail
 
     if not refs:
         _fail_all(out, listing_skips, "no episodes found in any source")
@@ -169,40 +185,60 @@ def run_build(
     eng = _engine(engine, workers)
     writer = ShardWriter(out, cfg.shards.max_bytes, first_index=len(shards))
     depth = _depth_stage(cfg, depth_cache)
-    # (unit, source) of each sample handed to the (order-preserving) depth stage, oldest first
-    pending_units: deque[tuple[int, int]] = deque()
+    # Every unit's outcome in unit order: (unit, source, skip entry or None for a sample). The
+    # depth stage reads ahead, so outcomes are settled only as the writer reaches them; that
+    # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
+    outcomes: deque[tuple[int, int, SkipEntry | None]] = deque()
 
-    def results() -> Iterator[UnitResult]:
-        yield from eng.map(cfg.resolved(), ((i, refs[i]) for i in range(start, len(refs))))
-
-    def samples():
-        for res in results():
+    def samples() -> Iterator:
+        for res in eng.map(cfg.resolved(), ((i, refs[i]) for i in range(start, len(refs)))):
             bar.update(1)
             if res.skip is not None:
                 entry = SkipEntry.model_validate(res.skip)
                 log.warning("skipping %s [%s]: %s", entry.path, entry.episode, entry.reason)
-                skipped.append((res.unit, entry))
-                stats.add_skip(res.source_index)
+                outcomes.append((res.unit, res.source_index, entry))
                 continue
-            pending_units.append((res.unit, res.source_index))
+            outcomes.append((res.unit, res.source_index, None))
             yield res.sample
+
+    def settle_skips() -> None:
+        while outcomes and outcomes[0][2] is not None:
+            unit, source_index, entry = outcomes.popleft()
+            skipped.append((unit, entry))
+            stats.add_skip(source_index)
+
+    def journal_line(info: ShardInfo | None, next_unit: int) -> dict:
+        return {
+            "pipeline_hash": phash,
+            "shard": asdict(info) if info is not None else None,
+            "next_unit": next_unit,
+            "stats": stats.to_json(),
+            "skipped": [(u, e.model_dump(mode="json")) for u, e in skipped],
+            "depth": dict(depth_counts),
+        }
 
     show = sys.stderr.isatty() if progress is None else progress
     bar = _progress(len(refs), start, show)
     stream = depth.process(samples()) if depth is not None else samples()
+    last_journaled = start
     try:
         for sample in stream:
-            unit, source_index = pending_units.popleft()
+            settle_skips()
+            unit, source_index, _ = outcomes.popleft()
             writer.write(sample)
             stats.add_episode(source_index, sample)
+            for k in depth_counts:
+                depth_counts[k] += sample.counters.get(f"depth_{k}", 0)
             if writer.shard_is_full:  # close right after the episode that filled it
-                info = writer.close_shard()
-                shards.append(info)
-                journal.append(_journal_line(phash, info, unit + 1, stats, skipped))
+                shards.append(writer.close_shard())
+                journal.append(journal_line(shards[-1], unit + 1))
+                last_journaled = unit + 1
+        settle_skips()
         info = writer.close_shard()
         if info is not None:
             shards.append(info)
-            journal.append(_journal_line(phash, info, len(refs), stats, skipped))
+        if info is not None or last_journaled < len(refs):  # trailing skips need a line too
+            journal.append(journal_line(info, len(refs)))
     except BaseException:
         writer.abort()
         raise
@@ -215,8 +251,9 @@ def run_build(
     if not shards:
         _fail_all(out, [(0, e) for e in all_skips], "every input failed")
     report = Report(inputs=len(refs) + len(listing_skips), skipped=all_skips)
-    if depth is not None:
-        report.depth = {k: int(depth.stats[k]) for k in ("frames", "computed", "cache_hits")}
+    if cfg.depth is not None:
+        # Counted per written episode (and journaled), so a resumed build reports all its frames.
+        report.depth = depth_counts
     manifest = Manifest(
         tool=ToolInfo(version=__version__),
         seed=cfg.pairs.seed,
@@ -233,16 +270,6 @@ def run_build(
     )
     manifest.write(out)
     return manifest
-
-
-def _journal_line(phash: str, info: ShardInfo, next_unit: int, stats: BuildStats, skipped) -> dict:
-    return {
-        "pipeline_hash": phash,
-        "shard": asdict(info),
-        "next_unit": next_unit,
-        "stats": stats.to_json(),
-        "skipped": [(u, e.model_dump(mode="json")) for u, e in skipped if u < next_unit],
-    }
 
 
 def _fail_all(out: Path, skips, why: str):

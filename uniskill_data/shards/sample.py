@@ -27,6 +27,8 @@ class EpisodeSample:
     frame_ext: str = "jpg"
     per_frame: dict[str, list[bytes]] = field(default_factory=dict)  # suffix -> one blob per frame
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    # Stage counters for the build report (e.g. depth_computed); never written to the shard.
+    counters: dict[str, int] = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:

@@ -404,18 +404,25 @@ class DepthStage:
         for sample in samples:
             slot = _Pending(sample, [None] * sample.num_frames)
             pending.append(slot)
+            counts = sample.counters
+            for k in ("depth_frames", "depth_computed", "depth_cache_hits"):
+                counts.setdefault(k, 0)
             for i, (rgb, key) in enumerate(self._decoded(sample)):
                 self.stats["frames"] += 1
+                counts["depth_frames"] += 1
                 if key in waiting:  # an equal frame is already queued: infer it once
                     waiting[key].append((slot, i))
                     slot.missing += 1
                     self.stats["cache_hits"] += 1
+                    counts["depth_cache_hits"] += 1
                     continue
                 hit = self.cache.get(self.space, key)
                 if hit is not None:
                     slot.depth[i] = hit
                     self.stats["cache_hits"] += 1
+                    counts["depth_cache_hits"] += 1
                     continue
+                counts["depth_computed"] += 1  # this episode's frame goes through the model
                 if queue and queue[0][1].shape != rgb.shape:  # a batch needs one input shape
                     self._run(queue, waiting)
                 waiting[key] = [(slot, i)]
