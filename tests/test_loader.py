@@ -111,3 +111,37 @@ def test_bad_arguments(dataset, tmp_path):
         PairDataset(out, mode="sometimes")
     with pytest.raises(UniskillError, match="no manifest"):
         PairDataset(tmp_path)
+
+
+def test_random_mode_uses_each_sources_own_k(tmp_path):
+    """Per-source k overrides and k_frames reach the random-mode redraw."""
+    from tests.fixtures.videos import write_video
+
+    write_video(tmp_path / "a" / "short.mp4", 24, fps=20, size=(48, 64))  # 1.15 s: too short for 1-2 s
+    write_video(tmp_path / "b" / "clip.mp4", 60, fps=20, size=(48, 64))
+    data = {
+        "sources": [
+            {"kind": "video_folder", "name": "fast", "path": str(tmp_path / "a"), "embodiment": "human",
+             "pairs": {"k_seconds": [0.2, 0.4]}},
+            {"kind": "video_folder", "name": "fixed", "path": str(tmp_path / "b"), "embodiment": "robot",
+             "pairs": {"k_frames": 20}},
+        ],
+        "pairs": {"per_episode": 5},
+        "frames": {"size": 32},
+    }
+    run_build(load_pipeline(data=data), tmp_path / "ds", workers=1, progress=False)
+    items = list(PairDataset(tmp_path / "ds", mode="random", seed=3))
+    by_source = {}
+    for it in items:
+        by_source.setdefault(it["source"], []).append(it)
+    assert len(by_source["fast"]) == 5 and len(by_source["fixed"]) == 5
+    assert all(0.2 - 1e-6 <= it["k_seconds"] <= 0.4 + 1e-6 for it in by_source["fast"])
+    assert all(it["k_frames"] == 20 for it in by_source["fixed"])
+    assert len({it["t"] for it in by_source["fixed"]}) > 1  # anchors are redrawn
+
+
+def test_rank_outside_world_is_an_error(dataset):
+    out, _ = dataset
+    with pytest.raises(UniskillError, match="rank 1 is outside world_size 1"):
+        PairDataset(out, rank=1)
+    assert PairDataset(out, rank=1, world_size=2).rank == 1

@@ -57,36 +57,41 @@ class PairDataset(IterableDataset):
         self.manifest, self.root = load_manifest(manifest_path)
         self.mode = mode
         self.seed = seed
-        if k_seconds is None:
-            self.k_range = self.manifest.k_range
-        elif isinstance(k_seconds, int | float):
-            self.k_range = (float(k_seconds), float(k_seconds))
-        else:
-            self.k_range = (float(k_seconds[0]), float(k_seconds[1]))
-        if not (0 < self.k_range[0] <= self.k_range[1]):
-            raise UniskillError(f"k_seconds must satisfy 0 < min <= max, got {self.k_range}")
+        # None: each episode's own k, as its source was built (per-source overrides, k_frames).
+        self.k_range: tuple[float, float] | None = None
+        if k_seconds is not None:
+            k = (k_seconds, k_seconds) if isinstance(k_seconds, int | float) else k_seconds
+            self.k_range = (float(k[0]), float(k[1]))
+            if not (0 < self.k_range[0] <= self.k_range[1]):
+                raise UniskillError(f"k_seconds must satisfy 0 < min <= max, got {self.k_range}")
         self.shuffle = shuffle
         self.shuffle_buffer = max(1, shuffle_buffer) if shuffle else 1
-        self._rank, self._world = rank, world_size
+        # Resolved here, in the process that builds the loader: DataLoader workers started with
+        # spawn/forkserver have no initialised process group of their own.
+        dist_rank, dist_world = _dist_rank_world()
+        self.rank = dist_rank if rank is None else rank
+        self.world_size = (dist_world if rank is None else 1) if world_size is None else world_size
+        if not (0 <= self.rank < self.world_size):
+            raise UniskillError(f"rank {self.rank} is outside world_size {self.world_size}; pass both rank and world_size")
         self.with_depth = with_depth
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
-        """Call before each epoch (as with DistributedSampler) for a fresh shard order and draws."""
+        """Call before each epoch (as with DistributedSampler) for a fresh shard order and draws.
+        With ``persistent_workers=True`` the workers keep the epoch they started with, so use
+        non-persistent workers (the default) when you rely on this."""
         self.epoch = epoch
 
     def __len__(self) -> int:
-        """Pairs per epoch over all consumers (random mode yields the same count as fixed)."""
+        """Pairs per epoch over all ranks together (random mode yields the same count as fixed);
+        one rank sees about ``len / world_size``."""
         return self.manifest.totals.pairs
 
     # -- splitting -------------------------------------------------------------------------
     def consumer(self) -> tuple[int, int]:
-        rank, world = _dist_rank_world()
-        rank = self._rank if self._rank is not None else rank
-        world = self._world if self._world is not None else world
         info = get_worker_info()
         wid, nworkers = (info.id, info.num_workers) if info is not None else (0, 1)
-        return rank * nworkers + wid, world * nworkers
+        return self.rank * nworkers + wid, self.world_size * nworkers
 
     def shards_for(self, consumer: int, consumers: int) -> list[str]:
         paths = [s.path for s in self.manifest.shards]
@@ -122,15 +127,23 @@ class PairDataset(IterableDataset):
                     yield from ((ep, t, j) for t, j in self._redraw(ep, len(pairs)))
 
     def _redraw(self, ep: StoredEpisode, count: int) -> Iterator[tuple[int, int]]:
-        ts = ep.timestamps
-        lo, hi = partner_window(ts, self.k_range)
+        ts, meta = ep.timestamps, ep.meta
+        rng = episode_rng(self.seed, self.epoch, "redraw", meta["source"], meta["episode_id"])
+        first = meta.get("first_anchor", 0)
+        k_frames = meta.get("k_frames") if self.k_range is None else None
+        if k_frames:  # built with a fixed k in frames: only the anchor is redrawn
+            anchors = np.arange(first, len(ts) - k_frames)
+            if len(anchors):
+                yield from ((int(t), int(t) + k_frames) for t in rng.choice(anchors, size=count))
+            return
+        k_range = self.k_range or tuple(meta.get("k_seconds") or self.manifest.k_range)
+        lo, hi = partner_window(ts, k_range)
         anchors = np.flatnonzero(lo <= hi)
-        anchors = anchors[anchors >= ep.meta.get("first_anchor", 0)]
+        anchors = anchors[anchors >= first]
         if len(anchors) == 0:
             return  # no pair of this episode fits the requested k range
-        rng = episode_rng(self.seed, self.epoch, "redraw", ep.meta["source"], ep.meta["episode_id"])
         ts_anchor = rng.choice(anchors, size=count)
-        ks = rng.uniform(self.k_range[0], self.k_range[1], size=count)
+        ks = rng.uniform(k_range[0], k_range[1], size=count)
         for t, k in zip(ts_anchor, ks):
             yield int(t), draw_partner(ts, int(t), int(lo[t]), int(hi[t]), float(k))
 

@@ -55,13 +55,16 @@ def validate_dataset(directory: str | Path, decode: bool = True) -> ValidationRe
                 episodes += 1
                 n = len(ep.frames)
                 frames += n
-                pairs += len(ep.meta["pairs"])
-                if len(ep.meta["timestamps"]) != n:
-                    res.problems.append(f"shard {entry.path}: sample {ep.key}: {len(ep.meta['timestamps'])} timestamps for {n} frames")
-                for t, j in ep.meta["pairs"]:
-                    if not (0 <= t < n and 0 <= j < n):
-                        res.problems.append(f"shard {entry.path}: sample {ep.key}: pair ({t}, {j}) outside {n} frames")
-                        break
+                try:
+                    pairs += len(ep.meta["pairs"])
+                    if len(ep.meta["timestamps"]) != n:
+                        res.problems.append(f"shard {entry.path}: sample {ep.key}: {len(ep.meta['timestamps'])} timestamps for {n} frames")
+                    for t, j in ep.meta["pairs"]:
+                        if not (0 <= t < n and 0 <= j < n):
+                            res.problems.append(f"shard {entry.path}: sample {ep.key}: pair ({t}, {j}) outside {n} frames")
+                            break
+                except (KeyError, TypeError, ValueError) as exc:
+                    res.problems.append(f"shard {entry.path}: sample {ep.key}: {ep.key}.json has no valid {exc}")
                 if decode:
                     for i, blob in enumerate(ep.frames):
                         try:

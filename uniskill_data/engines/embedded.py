@@ -12,6 +12,7 @@ import os
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 from uniskill_data.build_task import EpisodeTask, UnitResult
 from uniskill_data.sources.base import EpisodeRef
@@ -40,17 +41,51 @@ class EmbeddedEngine:
             for item in units:
                 yield task(*item)
             return
+        it = iter(units)
+        while True:
+            try:
+                yield from self._pool_map(pipeline, it)
+                return
+            except _PoolBroke as broke:
+                # A worker died (a decoder segfault, the OOM killer) on one of these units. Run
+                # each alone in a fresh one-worker pool: the culprit becomes a skip, not a crash.
+                for item in broke.in_flight:
+                    yield self._isolated(pipeline, item)
+
+    def _pool_map(self, pipeline: dict, it) -> Iterator[UnitResult]:
         ctx = mp.get_context("spawn")  # no fork: PyAV/torch threads do not survive fork safely
         with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
             window: deque = deque()
-            it = iter(units)
             for item in it:
-                window.append(pool.submit(_run, item))
+                window.append((item, pool.submit(_run, item)))
                 if len(window) >= 2 * self.workers:
                     break
             while window:
-                result = window.popleft().result()
+                item, fut = window[0]
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    raise _PoolBroke([i for i, _ in window]) from None
+                window.popleft()
                 nxt = next(it, None)
                 if nxt is not None:
-                    window.append(pool.submit(_run, nxt))
+                    window.append((nxt, pool.submit(_run, nxt)))
                 yield result
+
+    def _isolated(self, pipeline: dict, item: tuple[int, EpisodeRef]) -> UnitResult:
+        unit, ref = item
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
+            try:
+                return pool.submit(_run, item).result()
+            except BrokenProcessPool:
+                label = pipeline["sources"][ref.source_index].get("name") or pipeline["sources"][ref.source_index]["kind"]
+                return UnitResult(unit, ref.source_index, skip={
+                    "source": label, "path": ref.path, "episode": ref.key,
+                    "reason": "the worker process died while reading this input (a decoder crash, or out of memory)",
+                })
+
+
+class _PoolBroke(Exception):
+    def __init__(self, in_flight: list):
+        self.in_flight = in_flight

@@ -11,7 +11,7 @@ from uniskill_data.config import FramesConfig, PairsConfig
 from uniskill_data.episode import Episode
 from uniskill_data.errors import SourceError
 from uniskill_data.shards.sample import EpisodeSample
-from uniskill_data.stages.pairs import PairSampler
+from uniskill_data.stages.pairs import PairSampler, first_anchor
 from uniskill_data.stages.transforms import FrameTransform, encode_frame
 
 
@@ -65,8 +65,10 @@ class EncodeEpisode:
             "timestamps": [float(t) for t in episode.timestamps],
             "source_indices": [int(i) for i in episode.source_indices],
             "pairs": pairs.tolist(),
-            # Random-mode loaders redraw anchors from here on (pairs.skip_front).
-            "first_anchor": int(np.ceil(self.pairs.skip_front * episode.num_frames)),
+            # What a random-mode loader redraws with: this source's own k and first anchor.
+            "first_anchor": first_anchor(self.pairs.skip_front, episode.num_frames),
+            "k_seconds": list(self.pairs.k_range),
+            "k_frames": self.pairs.k_frames,
             "extra": _jsonable(episode.extra),
         }
         arrays = {}

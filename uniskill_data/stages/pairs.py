@@ -28,6 +28,11 @@ def episode_rng(*parts: object) -> np.random.Generator:
     return np.random.default_rng(int.from_bytes(digest[:8], "little"))
 
 
+def first_anchor(skip_front: float, n: int) -> int:
+    """The first frame a pair may start at. Rounded first, so 0.07 * 100 skips 7, not 8."""
+    return int(np.ceil(round(skip_front * n, 9))) if skip_front else 0
+
+
 def partner_window(ts: np.ndarray, k_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """For every anchor t, the inclusive index range [lo[t], hi[t]] of partners whose time offset
     lies in ``k_range``. Anchors with no valid partner have lo > hi.
@@ -62,7 +67,7 @@ class PairSampler:
     def sample(self, ts: np.ndarray, *, source: str, episode_id: str) -> np.ndarray:
         cfg = self.config
         n = len(ts)
-        first = int(np.ceil(cfg.skip_front * n)) if cfg.skip_front else 0
+        first = first_anchor(cfg.skip_front, n)
         anchors = np.arange(first, n)
         if cfg.mode == "sliding":
             return self._sliding(ts, anchors[:: cfg.stride or 1])
@@ -95,9 +100,12 @@ class PairSampler:
         last = len(ts) - 1
         if self.config.k_frames is not None:
             partners = np.minimum(anchors + self.config.k_frames, last)
-        else:
-            k = self.config.k_range[0]
-            partners = np.minimum(np.searchsorted(ts, ts[anchors] + k - _EPS, side="left"), last)
+        else:  # the frame nearest to ts[t] + k, as for a single k elsewhere
+            target = ts[anchors] + self.config.k_range[0]
+            j = np.minimum(np.searchsorted(ts, target), last)
+            earlier = np.maximum(j - 1, 0)
+            j = np.where(np.abs(ts[earlier] - target) <= np.abs(ts[j] - target), earlier, j)
+            partners = np.minimum(np.maximum(j, anchors), last)
         return np.stack([anchors, partners], axis=1).astype(np.int64)
 
     def _too_short(self, ts: np.ndarray) -> str:

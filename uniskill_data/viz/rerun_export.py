@@ -106,16 +106,21 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
     import rerun as rr
 
     rec = rr.RecordingStream("uniskill-data", recording_id=str(Path(dataset).resolve()))
+    # All sinks at once: each of rec.save / spawn / serve_grpc alone *replaces* the others.
+    sinks, counts = [], {}
     if save:
         Path(save).parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(save))
-    counts = {}
+        sinks.append(rr.FileSink(str(save)))
     if spawn:
-        rec.spawn()
+        rec.spawn(connect=False)  # start a viewer; the GrpcSink below connects to it
+        sinks.append(rr.GrpcSink())
     if serve:
-        counts["url"] = rec.serve_grpc()
+        server = rr.GrpcServerSink()
+        counts["url"] = server.uri
+        sinks.append(server)
+    rec.set_sinks(*sinks)
     counts.update(log_dataset(rec, dataset, limit))
     rec.flush()
-    if save and not (spawn or serve):
+    if not (spawn or serve):
         rec.disconnect()
     return counts
