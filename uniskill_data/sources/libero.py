@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections import OrderedDict
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -54,6 +55,9 @@ class LiberoOptions(SourceOptions):
     chunk_frames: int = Field(default=64, ge=1, description="Frames read from HDF5 per read call.")
 
 
+OPEN_FILES = 4
+
+
 def _open(path: Path, episode: str | None = None):
     h5py = require("h5py", "libero")
     try:
@@ -74,6 +78,20 @@ class LiberoSource(Source):
     def __init__(self, options: LiberoOptions, source_index: int = 0):
         super().__init__(options, source_index)
         self._tasks: dict[str, dict] = {}
+        # A task file holds ~50 demos read one after another: keep the last few files open
+        # rather than reopening the HDF5 for every demo and again for its frames.
+        self._handles: OrderedDict[str, object] = OrderedDict()
+
+    def _file(self, path: Path, episode: str | None = None):
+        key = str(path)
+        f = self._handles.get(key)
+        if f is None or not f.id.valid:
+            f = _open(path, episode)
+            self._handles[key] = f
+            while len(self._handles) > OPEN_FILES:
+                self._handles.popitem(last=False)[1].close()
+        self._handles.move_to_end(key)
+        return f
 
     @property
     def cameras(self) -> list[str]:
@@ -117,11 +135,11 @@ class LiberoSource(Source):
         path = Path(ref.path)
         _, demo, camera = ref.key.rsplit("/", 2)
         image_key = CAMERAS[camera]
-        with _open(path, ref.key) as f:
-            try:
-                return self._episode(f, path, ref.key, demo, camera, image_key)
-            except OSError as exc:
-                raise SourceError(f"HDF5 read failed (truncated?): {exc}", path=str(path), episode=ref.key) from None
+        f = self._file(path, ref.key)
+        try:
+            return self._episode(f, path, ref.key, demo, camera, image_key)
+        except OSError as exc:
+            raise SourceError(f"HDF5 read failed (truncated?): {exc}", path=str(path), episode=ref.key) from None
 
     def _task_info(self, f, path: Path, key: str) -> dict:
         """The task-level attrs of ``data`` (language, bddl, convention), parsed once per file."""
@@ -203,7 +221,7 @@ class LiberoSource(Source):
             camera=camera,
             fps=FPS,
             timestamps=np.arange(steps) / FPS,
-            frames=lambda: _read_frames(path, dataset, steps, chunk, flip, key),
+            frames=lambda: _read_frames(self._file(path, key), path, dataset, steps, chunk, flip, key),
             path=str(path),
             language=language,
             actions=actions,
@@ -212,27 +230,26 @@ class LiberoSource(Source):
         )
 
 
-def _read_frames(path: Path, dataset: str, steps: int, chunk: int, flip: bool, episode: str) -> Iterator[np.ndarray]:
+def _read_frames(f, path: Path, dataset: str, steps: int, chunk: int, flip: bool, episode: str) -> Iterator[np.ndarray]:
     import cv2
 
-    with _open(path, episode) as f:
-        ds = f[dataset]
-        shape = ds.shape[1:]
-        for start in range(0, steps, chunk):
-            try:
-                block = ds[start : start + chunk]
-                n = len(block)
-            except OSError as exc:
-                raise SourceError(f"reading frames {start}.. failed (truncated?): {exc}", path=str(path),
-                                  episode=episode) from None
-            if flip:
-                # Rotate 180 degrees (robosuite's OpenGL bottom-left origin -> upright) in one
-                # in-place cv2 call: flipping the stacked (n*H, W) image both ways flips every
-                # frame and reverses their order, which the [::-1] view undoes.
-                stacked = block.reshape(n * shape[0], *shape[1:])
-                cv2.flip(stacked, -1, dst=stacked)
-                block = block[::-1]
-            yield from block
+    ds = f[dataset]
+    shape = ds.shape[1:]
+    for start in range(0, steps, chunk):
+        try:
+            block = ds[start : start + chunk]
+            n = len(block)
+        except OSError as exc:
+            raise SourceError(f"reading frames {start}.. failed (truncated?): {exc}", path=str(path),
+                              episode=episode) from None
+        if flip:
+            # Rotate 180 degrees (robosuite's OpenGL bottom-left origin -> upright) in one
+            # in-place cv2 call: flipping the stacked (n*H, W) image both ways flips every
+            # frame and reverses their order, which the [::-1] view undoes.
+            stacked = block.reshape(n * shape[0], *shape[1:])
+            cv2.flip(stacked, -1, dst=stacked)
+            block = block[::-1]
+        yield from block
 
 
 SOURCE = LiberoSource
