@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uniskill_data.episode import fps_from_timestamps
+from uniskill_data.episode import Episode, fps_from_timestamps
 from uniskill_data.errors import SourceError
 
 
@@ -132,3 +132,25 @@ def decode_frames(path: str | Path, *, episode: str | None = None, stream_index:
             raise SourceError(f"decode failed after {n} frames: {exc}", path=str(path), episode=episode) from None
     finally:
         container.close()
+
+
+def video_episode(
+    path: str | Path, *, id: str, source: str, embodiment: str, camera: str = "default",
+    language: str | None = None, extra: dict | None = None,
+) -> Episode:
+    """An Episode for one video file: container timestamps now, frames decoded lazily in one
+    pass. ``extra`` is added to the codec and size the probe found."""
+    path = Path(path)
+    timing = probe_timestamps(path, episode=id)
+    return Episode(
+        id=id,
+        source=source,
+        embodiment=embodiment,
+        camera=camera,
+        fps=timing.fps,
+        timestamps=timing.timestamps,
+        frames=lambda: decode_frames(path, episode=id),
+        path=str(path),
+        language=language,
+        extra={"codec": timing.codec, "width": timing.width, "height": timing.height, **(extra or {})},
+    )

@@ -33,7 +33,7 @@ from pydantic import Field, field_validator, model_validator
 from uniskill_data.episode import Episode
 from uniskill_data.errors import ConfigError, SourceError
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
-from uniskill_data.video import decode_frames, probe_timestamps
+from uniskill_data.video import video_episode
 
 LABEL_FILE = "something-something-v2-{}.json"
 DEFAULT_SKIP_FRONT = 0.4
@@ -159,8 +159,6 @@ class SSv2Source(Source):
         entry = entries.get(ref.key)
         if entry is None:
             raise SourceError(f"id not in split {self.options.split}", path=ref.path, episode=ref.key)
-        path = Path(ref.path)
-        timing = probe_timestamps(path, episode=ref.key)
         template = entry.get("template")
         index = label_index.get(template_key(template)) if template else None
         extra = {
@@ -168,21 +166,10 @@ class SSv2Source(Source):
             "template": template,
             "label_index": int(index) if index is not None else None,
             "placeholders": list(entry.get("placeholders", [])),
-            "codec": timing.codec,
-            "width": timing.width,
-            "height": timing.height,
         }
-        return Episode(
-            id=ref.key,
-            source=self.label,
-            embodiment=self.options.embodiment,
-            camera="default",
-            fps=timing.fps,
-            timestamps=timing.timestamps,
-            frames=lambda: decode_frames(path, episode=ref.key),
-            path=str(path),
-            language=entry.get("label"),
-            extra=extra,
+        return video_episode(
+            ref.path, id=ref.key, source=self.label, embodiment=self.options.embodiment,
+            language=entry.get("label"), extra=extra,
         )
 
 

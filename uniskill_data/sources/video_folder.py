@@ -8,13 +8,12 @@ pipeline says; the camera is ``default``; the episode id is the path relative to
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 from pydantic import Field
 
 from uniskill_data.episode import Episode
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
-from uniskill_data.video import probe_timestamps, decode_frames
+from uniskill_data.video import video_episode
 
 VIDEO_EXTENSIONS = (".mp4", ".webm", ".mkv", ".avi", ".mov")
 
@@ -47,19 +46,7 @@ class VideoFolderSource(Source):
             yield self.ref(path.relative_to(root).as_posix(), path)
 
     def open_episode(self, ref: EpisodeRef) -> Episode:
-        path = Path(ref.path)
-        timing = probe_timestamps(path, episode=ref.key)
-        return Episode(
-            id=ref.key,
-            source=self.label,
-            embodiment=self.options.embodiment,
-            camera="default",
-            fps=timing.fps,
-            timestamps=timing.timestamps,
-            frames=lambda: decode_frames(path, episode=ref.key),
-            path=str(path),
-            extra={"codec": timing.codec, "width": timing.width, "height": timing.height},
-        )
+        return video_episode(ref.path, id=ref.key, source=self.label, embodiment=self.options.embodiment)
 
 
 SOURCE = VideoFolderSource
