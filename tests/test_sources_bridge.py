@@ -110,7 +110,7 @@ def test_malicious_pickles_are_refused_and_never_run(tmp_path, dataset, payload,
 
 def test_safe_pickle_admits_plain_data(tmp_path):
     data = {"a": np.arange(6, dtype=np.float32).reshape(2, 3), "b": [1, 2.5, "x", b"y", None, True],
-            "c": (np.int64(3), np.float64(0.5)), "d": {frozenset({1}), 2}, "e": np.array(["s", 1], dtype=object)}
+            "c": (np.int64(3), np.float64(0.5)), "d": {frozenset({1}), 2}}  # object arrays: tests/test_safe_pickle.py
     for protocol in (2, 4, 5):
         path = tmp_path / f"p{protocol}.pkl"
         path.write_bytes(pickle.dumps(data, protocol=protocol))
