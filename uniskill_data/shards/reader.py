@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,39 +67,89 @@ def _finish(key: str, parts: dict[str, bytes], shard: str) -> StoredEpisode:
     return ep
 
 
+_ZERO_BLOCK = bytes(512)
+_REGULAR = (b"0", b"\0")  # what ShardWriter writes, plus "L" (GNU long name) for long names
+_GNU_LONGNAME = b"L"
+_USTAR_MAGIC = b"ustar\x0000"  # POSIX ustar: 345:500 is a name prefix. GNU ("ustar  \0") keeps
+# atime/ctime/sparse data there, so reading it as a prefix would invent a directory.
+
+
+def _number(field: bytes, what: str, shard: str, at: int) -> int:
+    """A tar numeric field: NUL/space-terminated octal, or GNU base-256 (high bit set)."""
+    if field[0] & 0x80:
+        if field[0] == 0xFF:
+            raise ShardError(f"shard {shard}: tar header at byte {at}: negative {what} (base-256)")
+        return int.from_bytes(bytes([field[0] & 0x7F]) + field[1:], "big")
+    digits = field.split(b"\0", 1)[0].strip()
+    try:
+        return int(digits, 8) if digits else 0
+    except ValueError:
+        raise ShardError(f"shard {shard}: tar header at byte {at}: {what} field {field!r} is not octal") from None
+
+
+def _check_name(member: str, shard: str, at: int) -> str:
+    # A member name becomes a path for anyone who extracts the shard: no absolute names, no
+    # climbing out, no empty components (WebDataset keys would collide).
+    parts = member.split("/")
+    if member.startswith("/") or ".." in parts or "" in parts or "\\" in member:
+        raise ShardError(f"shard {shard}: tar member at byte {at}: unsafe member name {member!r}")
+    return member
+
+
 def _tar_members(f, name: str) -> Iterator[tuple[str, bytes]]:
     """(member name, bytes) of the regular files of a tar, parsed directly from the 512-byte
-    headers: ~3x less overhead than ``tarfile`` for shards of many small members. Handles ustar
-    prefixes and GNU long names; integrity is the manifest checksum's job (``validate``)."""
+    headers: several times less overhead than ``tarfile`` for shards of many small members
+    (``bench/shard_parse.py``). Every header's checksum is verified; only the member types
+    ShardWriter writes are accepted (regular files, GNU long names), anything else (pax headers,
+    links, devices, directories) is a ShardError, as is a member larger than what is left of the
+    file or a missing end-of-archive block. Whole-file integrity stays the manifest checksum's job
+    (``validate``)."""
+    remaining = os.fstat(f.fileno()).st_size
+    at = 0  # offset of the current header, for messages
     long_name = None
     while True:
         hdr = f.read(512)
-        if not hdr or hdr == _ZERO_BLOCK:
-            return
+        if not hdr:
+            raise ShardError(f"shard {name}: ends at byte {at} without the end-of-archive block (truncated?)")
         if len(hdr) < 512:
-            raise ShardError(f"shard {name}: truncated tar header")
-        raw_size = hdr[124:136]
-        if raw_size[0] & 0x80:  # base-256 encoding for members >= 8 GiB
-            size = int.from_bytes(raw_size[1:], "big")
-        else:
-            size = int(raw_size.split(b"\0", 1)[0].strip() or b"0", 8)
+            raise ShardError(f"shard {name}: truncated tar header at byte {at}")
+        if hdr == _ZERO_BLOCK:
+            if long_name is not None:
+                raise ShardError(f"shard {name}: GNU long name at the end of the archive names no member")
+            return
+        stored = _number(hdr[148:156], "checksum", name, at)
+        # The checksum counts its own field as 8 spaces (256); old tars summed signed bytes.
+        unsigned = sum(hdr[:148]) + 256 + sum(hdr[156:])
+        if stored != unsigned and stored != unsigned - 256 * sum(b > 127 for b in hdr[:148] + hdr[156:]):
+            raise ShardError(f"shard {name}: tar header at byte {at}: checksum {stored} does not match "
+                             f"the header's {unsigned} (corrupt header)")
+        size = _number(hdr[124:136], "size", name, at)
+        remaining -= 512
+        if size > remaining:
+            raise ShardError(f"shard {name}: tar member at byte {at} claims {size} bytes, "
+                             f"only {max(remaining, 0)} left in the file (truncated or corrupt)")
         data = f.read(size)
         if len(data) < size:
             raise ShardError(f"shard {name}: truncated tar member ({len(data)} of {size} bytes)")
-        f.read(-size % 512)
+        pad = -size % 512
+        f.read(pad)
+        remaining -= size + pad
         kind = hdr[156:157]
-        if kind == b"L":  # GNU long name: the next header's real name
-            long_name = data.rstrip(b"\0").decode()
+        here, at = at, at + 512 + size + pad
+        if kind == _GNU_LONGNAME:  # GNU long name: the next header's real name
+            long_name = data.split(b"\0", 1)[0].decode()
             continue
-        member = long_name or hdr[0:100].split(b"\0", 1)[0].decode()
-        if hdr[257:262] == b"ustar" and hdr[345] and not long_name:
-            member = hdr[345:500].split(b"\0", 1)[0].decode() + "/" + member
+        if kind not in _REGULAR:
+            raise ShardError(f"shard {name}: tar member at byte {here} has type {kind.decode('latin1')!r}; "
+                             "shards hold only regular files (and GNU long names)")
+        if long_name is not None:
+            member = long_name
+        else:
+            member = hdr[0:100].split(b"\0", 1)[0].decode()
+            if hdr[257:265] == _USTAR_MAGIC and hdr[345]:
+                member = hdr[345:500].split(b"\0", 1)[0].decode() + "/" + member
         long_name = None
-        if kind in (b"0", b"\0", b"7"):
-            yield member, data
-
-
-_ZERO_BLOCK = bytes(512)
+        yield _check_name(member, name, here), data
 
 
 def iter_shard(path: str | Path, name: str | None = None) -> Iterator[StoredEpisode]:
