@@ -25,6 +25,8 @@ bench: setup
 	@$(PY) bench/source_throughput.py
 	@$(PY) bench/depth_throughput.py
 	@$(PY) bench/robosuite_demos.py
+	@$(PY) bench/shard_parse.py
+	@$(PY) bench/workers.py
 
 clean-demo:
 	rm -rf demo_out

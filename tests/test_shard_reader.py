@@ -149,3 +149,12 @@ def test_every_truncation_is_a_shard_error(tmp_path):
         path.write_bytes(raw[:cut])
         with pytest.raises(ShardError, match="t.tar: "):
             _ours(path)
+
+
+def test_block_sum_is_the_byte_sum():
+    import os
+
+    from uniskill_data.shards.reader import _block_sum
+
+    for block in [bytes(512), b"\xff" * 512] + [os.urandom(512) for _ in range(200)]:
+        assert _block_sum(block) == sum(block)
