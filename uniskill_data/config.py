@@ -79,6 +79,10 @@ class PairsConfig(_Strict):
         return self.per_episode if self.per_episode is not None else 8
 
 
+DEFAULT_MAX_PIXELS = 40_000_000  # 40 MP: above any camera we read (DROID's 1280x720 is 0.9 MP)
+DEFAULT_MAX_FRAMES = 108_000  # one hour at 30 fps
+
+
 class FramesConfig(_Strict):
     """How stored frames are sized and encoded.
 
@@ -91,6 +95,9 @@ class FramesConfig(_Strict):
     aspect: Literal["squash", "center_crop", "pad"] = "squash"
     format: Literal["jpg", "png"] = Field(default="jpg", description="jpg (lossy, small) or png (lossless).")
     quality: int = Field(default=90, ge=1, le=100, description="JPEG quality.")
+    # Checked before anything is decoded (image headers, video stream size, timestamp count).
+    max_pixels: int = Field(default=DEFAULT_MAX_PIXELS, ge=1, description="Skip an episode whose frames exceed this.")
+    max_frames: int = Field(default=DEFAULT_MAX_FRAMES, ge=1, description="Skip an episode with more frames.")
 
 
 class ShardsConfig(_Strict):

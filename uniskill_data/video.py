@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uniskill_data.config import DEFAULT_MAX_PIXELS
 from uniskill_data.episode import Episode, fps_from_timestamps
+from uniskill_data.image_files import check_pixels
 from uniskill_data.errors import SourceError
 
 
@@ -114,14 +116,17 @@ def _check_not_truncated(container, ts: np.ndarray, fps: float, path: Path, epis
         )
 
 
-def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0) -> Iterator[np.ndarray]:
-    """Every frame as RGB uint8 (H, W, 3), in presentation order, in one sequential pass."""
+def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0,
+                  max_pixels: int = DEFAULT_MAX_PIXELS) -> Iterator[np.ndarray]:
+    """Every frame as RGB uint8 (H, W, 3), in presentation order, in one sequential pass. A
+    stream declaring more than ``max_pixels`` per frame is refused before decoding."""
     import av
 
     path = Path(path)
     container = _open(path, episode)
     try:
         stream = container.streams.video[stream_index]
+        check_pixels(stream.codec_context.width, stream.codec_context.height, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"  # frame + slice threads inside the decoder
         n = 0
         try:

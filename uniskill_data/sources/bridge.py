@@ -34,7 +34,7 @@ import numpy as np
 from pydantic import Field
 
 from uniskill_data.episode import Episode
-from uniskill_data.image_files import read_image_files
+from uniskill_data.image_files import ImageFiles
 from uniskill_data.errors import SourceError
 from uniskill_data.safe_pickle import load_data_pickle
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
@@ -143,7 +143,7 @@ class BridgeSource(Source):
             camera=camera,
             fps=FPS,
             timestamps=timestamps,
-            frames=lambda: read_image_files(files, key),
+            frames=ImageFiles(files, key),
             path=str(images),
             language=language,
             actions=actions,

@@ -29,7 +29,7 @@ import numpy as np
 from pydantic import Field
 
 from uniskill_data.episode import Episode
-from uniskill_data.image_files import read_image_files
+from uniskill_data.image_files import ImageFiles
 from uniskill_data.errors import SourceError
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
 
@@ -206,7 +206,7 @@ class H2OSource(Source):
             camera=ref.key.split("/")[3],
             fps=FPS,
             timestamps=(indices - indices[0]) / FPS,
-            frames=lambda: read_image_files(files, key),
+            frames=ImageFiles(files, key),
             path=str(rgb),
             language=language,
             source_indices=indices,

@@ -11,6 +11,7 @@ from uniskill_data.config import FramesConfig, PairsConfig
 from uniskill_data.episode import Episode
 from uniskill_data.errors import SourceError
 from uniskill_data.shards.sample import EpisodeSample
+from uniskill_data.stages.limits import check_episode_limits
 from uniskill_data.stages.pairs import PairSampler, first_anchor
 from uniskill_data.stages.transforms import FrameTransform, encode_frame
 
@@ -38,6 +39,7 @@ class EncodeEpisode:
 
     def __call__(self, episode: Episode, key: str) -> EpisodeSample:
         # Pairs first: a too-short episode is rejected before anything is decoded.
+        check_episode_limits(episode, self.frames)  # headers only: nothing decoded yet
         pairs = PairSampler(self.pairs).sample(episode.timestamps, source=episode.source, episode_id=episode.id)
         transform = FrameTransform(self.frames.size, self.frames.aspect)
         fmt, quality = self.frames.format, self.frames.quality
