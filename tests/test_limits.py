@@ -142,3 +142,44 @@ def test_limits_are_typed_config_keys():
     with pytest.raises(ConfigError, match="frames.max_pixels"):
         load_pipeline(data={"sources": [{"kind": "video_folder", "path": "/x", "embodiment": "h"}],
                             "frames": {"max_pixels": 0}})
+
+
+def _child_thread_state(_):
+    import os
+
+    import cv2
+
+    from uniskill_data.engines import worker_init
+
+    try:
+        from threadpoolctl import threadpool_info
+
+        pools = sorted({p["num_threads"] for p in threadpool_info()})
+    except ImportError:
+        pools = None
+    return ({k: os.environ.get(k) for k in (*worker_init.THREAD_ENV, worker_init.DECODE_THREADS)},
+            cv2.getNumThreads(), pools)
+
+
+@pytest.mark.timeout(180)
+def test_spawned_workers_start_with_thread_limits(monkeypatch):
+    from concurrent.futures import ProcessPoolExecutor
+
+    from uniskill_data.engines.worker_init import THREAD_ENV, spawn_context
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # a value the user chose is kept
+    import os
+
+    before = dict(os.environ)
+    cores = os.cpu_count() or 1
+    with ProcessPoolExecutor(2, mp_context=spawn_context(2)) as pool:
+        env, cv2_threads, pools = pool.submit(_child_thread_state, 0).result(timeout=120)
+    share = str(max(1, cores // 2))
+    assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == env["UNISKILL_DECODE_THREADS"] == share
+    assert env["MKL_NUM_THREADS"] == "3"
+    assert cv2_threads == int(share)
+    if pools is not None:  # the BLAS/OpenMP pools numpy and cv2 loaded were sized by the env
+        assert max(pools) <= max(int(share), 3), pools
+    assert dict(os.environ) == before  # the parent's environment is untouched
+    assert all(k not in os.environ or k == "MKL_NUM_THREADS" for k in THREAD_ENV)

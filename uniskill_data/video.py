@@ -5,6 +5,7 @@ Shared by every source that reads video files (video_folder, ssv2, droid, lerobo
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -128,6 +129,8 @@ def decode_frames(path: str | Path, *, episode: str | None = None, stream_index:
         stream = container.streams.video[stream_index]
         check_pixels(stream.codec_context.width, stream.codec_context.height, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"  # frame + slice threads inside the decoder
+        # Build workers get a share of the cores (engines/worker_init.py); 0 = FFmpeg's one per core.
+        stream.codec_context.thread_count = int(os.environ.get("UNISKILL_DECODE_THREADS", "0"))
         n = 0
         try:
             for frame in container.decode(stream):

@@ -7,7 +7,6 @@ output byte-identical for any ``--workers``.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 from collections import deque
 from collections.abc import Iterable, Iterator
@@ -15,6 +14,7 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from uniskill_data.build_task import EpisodeTask, UnitResult
+from uniskill_data.engines.worker_init import spawn_context
 from uniskill_data.sources.base import EpisodeRef
 
 _TASK: EpisodeTask | None = None
@@ -53,7 +53,7 @@ class EmbeddedEngine:
                     yield self._isolated(pipeline, item)
 
     def _pool_map(self, pipeline: dict, it) -> Iterator[UnitResult]:
-        ctx = mp.get_context("spawn")  # no fork: PyAV/torch threads do not survive fork safely
+        ctx = spawn_context(self.workers)  # no fork (PyAV/torch threads); thread limits before imports
         with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
             window: deque = deque()
             for item in it:
@@ -74,7 +74,7 @@ class EmbeddedEngine:
 
     def _isolated(self, pipeline: dict, item: tuple[int, EpisodeRef]) -> UnitResult:
         unit, ref = item
-        ctx = mp.get_context("spawn")
+        ctx = spawn_context(1)
         with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
             try:
                 return pool.submit(_run, item).result()
