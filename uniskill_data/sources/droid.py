@@ -239,7 +239,7 @@ class DroidSource(Source):
                 if timestamps is None:
                     timestamps = np.arange(steps) / FPS
                 return steps, timestamps, source, actions, state
-        except OSError as exc:  # a dataset whose chunks lie past a truncation point
+        except (OSError, RuntimeError) as exc:  # chunks past a truncation point; a corrupt B-tree (RuntimeError)
             raise SourceError(f"HDF5 read failed (truncated?): {exc}", path=str(path), episode=episode) from None
 
 
