@@ -183,3 +183,76 @@ def test_spawned_workers_start_with_thread_limits(monkeypatch):
         assert max(pools) <= max(int(share), 3), pools
     assert dict(os.environ) == before  # the parent's environment is untouched
     assert all(k not in os.environ or k == "MKL_NUM_THREADS" for k in THREAD_ENV)
+
+
+# ---- limits inside ROS bags and LeRobot video spans -----------------------------------------
+
+def _jpeg_msg(path_bytes: bytes) -> dict:
+    return {"format": "rgb8; jpeg compressed bgr8", "data": np.frombuffer(path_bytes, np.uint8)}
+
+
+def _bag_task(tmp_path, payloads: list[bytes], **frames):
+    from tests.test_sources_rosbag import _bag_with
+    from uniskill_data.sources import source_class
+
+    bag = _bag_with(tmp_path, {"/cam/jpeg": ("sensor_msgs/msg/CompressedImage", [_jpeg_msg(p) for p in payloads])})
+    pipeline = {"sources": [{"kind": "rosbag", "path": str(bag), "embodiment": "human"}],
+                "pairs": {"k_seconds": [0.1, 0.2], "per_episode": 1}, "frames": {"size": 16, **frames}}
+    task = EpisodeTask.from_pipeline(pipeline)
+    refs = list(source_class("rosbag")(task.sources[0].options).list_episodes())
+    return bag, task, refs
+
+
+def _small_jpeg(value: int = 128) -> bytes:
+    return cv2.imencode(".jpg", np.full((20, 20, 3), value, np.uint8))[1].tobytes()
+
+
+def test_30000x30000_jpeg_in_a_bag_is_skipped_with_the_reason(tmp_path):
+    bomb = jpeg_claiming(tmp_path / "bomb.jpg", 30000, 30000).read_bytes()
+    assert Image.open(tmp_path / "bomb.jpg").size == (30000, 30000)  # what Pillow's header reader says
+    # The bomb first (refused when the episode is opened, from its header) and later in the
+    # topic (refused at that message, before it reaches the decoder: decoding it takes 20 s, 2.7 GB).
+    for payloads in ([bomb, _small_jpeg(), _small_jpeg()], [_small_jpeg(), _small_jpeg(), bomb]):
+        bag, task, refs = _bag_task(tmp_path / str(len(payloads[0])), payloads)
+        result = task(0, refs[0])
+        assert result.sample is None, "the bomb was decoded"
+        assert result.skip["path"] == str(bag) and result.skip["episode"] == "run.bag:/cam/jpeg"
+        assert "frame claims 30000x30000 = 900.0 MP, over frames.max_pixels (40.0 MP); not decoded" in result.skip["reason"]
+
+
+def test_bag_frames_are_checked_against_the_configured_limit(tmp_path):
+    # 1 KB claiming 3000x3000 really decodes (libjpeg pads the scan) to 27 MB: the configured
+    # limit refuses it at its own message, the default lets it through.
+    mid = jpeg_claiming(tmp_path / "mid.jpg", 3000, 3000).read_bytes()
+    payloads = [_small_jpeg(), mid, _small_jpeg()]
+    _, task, refs = _bag_task(tmp_path / "a", payloads, max_pixels=1_000_000)
+    result = task(0, refs[0])
+    assert "message 1: frame claims 3000x3000 = 9.0 MP, over frames.max_pixels (1.0 MP)" in result.skip["reason"]
+    _, task, refs = _bag_task(tmp_path / "b", payloads)
+    assert task(0, refs[0]).sample.meta["num_frames"] == 3
+    # Raw Images: width x height is the declared size.
+    from tests.fixtures.formats import rosbag as fx
+    from tests.test_sources_rosbag import _bag_with
+
+    raw = fx.image_fields(np.zeros((40, 50, 3), np.uint8), "bgr8")
+    bag = _bag_with(tmp_path / "raw", {"/cam": ("sensor_msgs/msg/Image", [raw, raw])})
+    pipeline = {"sources": [{"kind": "rosbag", "path": str(bag), "embodiment": "human"}],
+                "pairs": {"k_seconds": [0.1, 0.2], "per_episode": 1}, "frames": {"size": 16, "max_pixels": 1999}}
+    task = EpisodeTask.from_pipeline(pipeline)
+    ref = next(iter(task.sources[0].list_episodes()))
+    assert "frame claims 50x40 = 0.0 MP, over frames.max_pixels" in task(0, ref).skip["reason"]
+
+
+def test_lerobot_video_span_is_checked_against_the_configured_limit(tmp_path):
+    from tests.fixtures.formats import lerobot as lerobot_fixture
+    from uniskill_data.sources import source_class
+
+    info = lerobot_fixture.write_fixture(tmp_path / "lr", frames=3, episodes=1, version="v2.1")
+    src = source_class("lerobot")(source_class("lerobot").Options.model_validate(info["options"]))
+    ep = src.open_episode(next(iter(src.list_episodes())))
+    pairs = PairsConfig(k_seconds=[0.1, 0.2], per_episode=1)
+    assert EncodeEpisode(FramesConfig(size=16, max_pixels=128 * 96), pairs)(ep, "e0").num_frames == 3
+    ep = src.open_episode(next(iter(src.list_episodes())))
+    with pytest.raises(SourceError, match=r"frame claims 128x96 = 0.0 MP, over frames.max_pixels") as exc:
+        EncodeEpisode(FramesConfig(size=16, max_pixels=128 * 96 - 1), pairs)(ep, "e0")
+    assert exc.value.path == ep.path and exc.value.path.endswith(".mp4") and exc.value.episode == ep.id

@@ -184,7 +184,7 @@ def test_unknown_encodings_are_errors(tmp_path):
         errors[ref.key.split(":")[1]] = err.value.reason
     assert "/bayer" in errors["/bayer"] and "unsupported Image encoding 'bayer_rggb8'" in errors["/bayer"]
     assert "unsupported CompressedImage format 'rgb8; qoi compressed'" in errors["/qoi"]
-    assert "does not decode" in errors["/badjpeg"]
+    assert "has no readable JPEG or PNG header" in errors["/badjpeg"]  # refused before the decoder
     assert "step=20 and 50 bytes" in errors["/short"]
 
 

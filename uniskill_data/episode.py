@@ -44,17 +44,7 @@ class Episode:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        ts = np.asarray(self.timestamps, dtype=np.float64)
-        if ts.ndim != 1:
-            raise SourceError(f"timestamps must be 1-D, got shape {ts.shape}", path=self.path, episode=self.id)
-        if len(ts) and not np.all(np.diff(ts) > 0):
-            bad = int(np.argmax(np.diff(ts) <= 0))
-            raise SourceError(
-                f"timestamps are not strictly increasing at frame {bad + 1} "
-                f"({ts[bad]:.6f} s then {ts[bad + 1]:.6f} s)",
-                path=self.path,
-                episode=self.id,
-            )
+        ts = check_timestamps(self.timestamps, path=self.path, episode=self.id)
         self.timestamps = ts
         if self.source_indices is None:
             self.source_indices = np.arange(len(ts), dtype=np.int64)
@@ -103,6 +93,42 @@ class Episode:
                 path=self.path,
                 episode=self.id,
             )
+
+
+def check_timestamps(timestamps, *, path: str, episode: str) -> np.ndarray:
+    """``timestamps`` as float64 seconds, or a SourceError naming the file, the episode and the
+    first bad frame: not numbers, not 1-D, no frames at all, not finite (NaN, inf), or not
+    strictly increasing (a repeat or a step back).
+
+    "Increasing" is in presentation order, the order frames are stored and yielded. Containers
+    with B-frames store packets in decode order, where pts go down; the video reader sorts them
+    into presentation order first (``video.probe_timestamps``), so only a repeated pts, two
+    frames shown at the same instant, fails there. Logs (ROS bags, parquet, HDF5, pickles) record
+    frames in presentation order already, so a step back is refused as it stands, never re-sorted:
+    re-sorting would reorder frames against their pixels."""
+    try:
+        ts = np.asarray(timestamps, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise SourceError(f"timestamps are not numbers: {exc}", path=path, episode=episode) from None
+    if ts.ndim != 1:
+        raise SourceError(f"timestamps must be 1-D, got shape {ts.shape}", path=path, episode=episode)
+    if not len(ts):
+        raise SourceError("the episode has no frames (zero timestamps)", path=path, episode=episode)
+    finite = np.isfinite(ts)
+    if not finite.all():
+        bad = int(np.argmin(finite))
+        raise SourceError(f"timestamp of frame {bad} is {ts[bad]} (not finite)", path=path, episode=episode)
+    steps = np.diff(ts)
+    if not np.all(steps > 0):
+        bad = int(np.argmax(steps <= 0))
+        how = "repeats" if steps[bad] == 0 else "goes back"
+        raise SourceError(
+            f"timestamps are not strictly increasing: frame {bad + 1} {how} "
+            f"({ts[bad]:.6f} s then {ts[bad + 1]:.6f} s)",
+            path=path,
+            episode=episode,
+        )
+    return ts
 
 
 def fps_from_timestamps(ts: np.ndarray) -> float:

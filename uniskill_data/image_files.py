@@ -7,6 +7,7 @@ frame of another size than the first is refused before decoding too.
 
 from __future__ import annotations
 
+import io
 import struct
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,10 +23,11 @@ _PNG = b"\x89PNG\r\n\x1a\n"
 _SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
 
-def image_size(path: str | Path) -> tuple[int, int] | None:
+def image_size(path: str | Path | bytes | memoryview) -> tuple[int, int] | None:
     """(width, height) from a PNG's IHDR or a JPEG's start-of-frame segment, reading only the
-    header; None if the file is neither or its header is cut or malformed."""
-    with open(path, "rb") as f:
+    header; None if the file is neither or its header is cut or malformed. ``bytes`` are an
+    image held in memory (a ROS CompressedImage payload)."""
+    with io.BytesIO(path) if isinstance(path, bytes | memoryview) else open(path, "rb") as f:
         head = f.read(24)
         if head.startswith(_PNG):
             if len(head) < 24 or head[12:16] != b"IHDR":
@@ -62,12 +64,18 @@ def image_size(path: str | Path) -> tuple[int, int] | None:
             f.seek(length - 2, 1)
 
 
+def over_pixels(width: int, height: int, max_pixels: int) -> str | None:
+    """The reason a frame of this declared size is refused, or None if it is within the limit."""
+    if width * height <= max_pixels:
+        return None
+    return (f"frame claims {width}x{height} = {width * height / 1e6:.1f} MP, over frames.max_pixels "
+            f"({max_pixels / 1e6:.1f} MP); not decoded (a decompression bomb, or raise the limit)")
+
+
 def check_pixels(width: int, height: int, max_pixels: int, *, path: str, episode: str | None) -> None:
-    if width * height > max_pixels:
-        raise SourceError(
-            f"frame claims {width}x{height} = {width * height / 1e6:.1f} MP, over frames.max_pixels "
-            f"({max_pixels / 1e6:.1f} MP); not decoded (a decompression bomb, or raise the limit)",
-            path=path, episode=episode)
+    reason = over_pixels(width, height, max_pixels)
+    if reason:
+        raise SourceError(reason, path=path, episode=episode)
 
 
 class ImageFiles:

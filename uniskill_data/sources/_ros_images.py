@@ -18,6 +18,11 @@ as Spot's depth camera sends it) and ``16UC1; compressedDepth png`` / ``32FC1; c
 (compressed_depth_image_transport, with its 12-byte config header; 32FC1 is stored as quantised
 inverse depth). The codec is checked against the payload's magic bytes. Colour JPEG/PNG payloads
 are BGR-ordered (what OpenCV encodes) unless the format says the encoder was fed ``rgb8``/``rgba8``.
+
+Size limit: every message's declared size is checked against ``max_pixels`` (``frames.max_pixels``)
+before it is decoded: ``width`` x ``height`` of a raw Image, the JPEG/PNG header of a compressed
+payload (a few KB claiming 30000x30000 would decode to 2.7 GB). A payload whose header cannot be
+read is refused too, so nothing of unknown size reaches the decoder.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from uniskill_data.config import DEFAULT_MAX_PIXELS
+from uniskill_data.image_files import image_size, over_pixels
 
 RAW_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "8uc1", "mono16", "16uc1", "32fc1")
 IMAGE_TYPE = "sensor_msgs/msg/Image"
@@ -93,10 +100,13 @@ def _to_rgb(img: np.ndarray, source_encoding: str, *, bgr_order: bool, depth_max
     return img if channels == 3 else cv2.cvtColor(img, cv2.COLOR_RGBA2RGB)
 
 
-def decode_raw(msg, *, depth_max_m: float) -> np.ndarray:
+def decode_raw(msg, *, depth_max_m: float, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
     """``sensor_msgs/Image`` to RGB uint8, honouring ``step`` and ``is_bigendian``."""
     enc = str(msg.encoding).lower()
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    reason = over_pixels(w, h, max_pixels)
+    if reason:
+        raise UnknownEncoding(reason)
     channels, dtype = {
         "rgb8": (3, np.uint8), "bgr8": (3, np.uint8), "rgba8": (4, np.uint8), "bgra8": (4, np.uint8),
         "mono8": (1, np.uint8), "8uc1": (1, np.uint8),
@@ -140,20 +150,37 @@ def parse_format(fmt: str) -> tuple[str, str, str]:
     return source.strip(), codec, order
 
 
-def decode_compressed(msg, *, depth_max_m: float) -> np.ndarray:
+def _payload(msg) -> tuple[np.ndarray, tuple[float, float] | None]:
+    """The JPEG/PNG bytes of a CompressedImage, and compressedDepth's (A, B) when it has them."""
+    _, codec, _ = parse_format(msg.format)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if "compresseddepth" not in codec:
+        return data, None
+    # compressed_depth_image_transport: ConfigHeader {int32 format; float depthParam[2]} + PNG
+    if len(data) < 12:
+        raise UnknownEncoding(f"compressedDepth payload of {len(data)} bytes is shorter than its header")
+    return data[12:], struct.unpack("<ff", data[4:12].tobytes())
+
+
+def declared_size(msg, msgtype: str) -> tuple[int, int]:
+    """(width, height) a message says it holds, from its fields or its payload's header; nothing
+    is decoded."""
+    if msgtype != COMPRESSED_TYPE:
+        return int(msg.width), int(msg.height)
+    payload, _ = _payload(msg)
+    size = image_size(np.ascontiguousarray(payload).data)
+    if size is None:
+        raise UnknownEncoding(f"CompressedImage payload of {len(payload)} bytes has no readable JPEG or PNG header "
+                              f"(format {msg.format!r}; first bytes {payload[:8].tobytes().hex()})")
+    return size
+
+
+def decode_compressed(msg, *, depth_max_m: float, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
     """``sensor_msgs/CompressedImage`` (JPEG or PNG, image_transport dialects) to RGB uint8."""
     import cv2
 
     source, codec, order = parse_format(msg.format)
-    data = np.asarray(msg.data, dtype=np.uint8)
-    payload = data
-    depth_params = None
-    if "compresseddepth" in codec:
-        # compressed_depth_image_transport: ConfigHeader {int32 format; float depthParam[2]} + PNG
-        if len(data) < 12:
-            raise UnknownEncoding(f"compressedDepth payload of {len(data)} bytes is shorter than its header")
-        depth_params = struct.unpack("<ff", data[4:12].tobytes())
-        payload = data[12:]
+    payload, depth_params = _payload(msg)
     head = payload[:8].tobytes()
     kind = "jpeg" if head.startswith(_JPEG_MAGIC) else "png" if head.startswith(_PNG_MAGIC) else None
     if kind is None:
@@ -163,6 +190,9 @@ def decode_compressed(msg, *, depth_max_m: float) -> np.ndarray:
         )
     if not set(codec.split()) - {"compresseddepth"} <= {"jpeg", "jpg", "png"}:
         raise UnknownEncoding(f"unsupported CompressedImage format {msg.format!r} (reads jpeg and png)")
+    reason = over_pixels(*declared_size(msg, COMPRESSED_TYPE), max_pixels)  # before any decoding
+    if reason:
+        raise UnknownEncoding(reason)
     bgr_order = order not in ("rgb8", "rgba8")
     if depth_params is None and source not in ("16uc1", "32fc1"):
         # An image to look at: let the decoder write RGB uint8 itself (grey expanded, alpha
@@ -184,10 +214,10 @@ def decode_compressed(msg, *, depth_max_m: float) -> np.ndarray:
     return _to_rgb(img, source, bgr_order=bgr_order, depth_max_m=depth_max_m)
 
 
-def decode_image(msg, msgtype: str, *, depth_max_m: float) -> np.ndarray:
+def decode_image(msg, msgtype: str, *, depth_max_m: float, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
     if msgtype == COMPRESSED_TYPE:
-        return decode_compressed(msg, depth_max_m=depth_max_m)
-    return decode_raw(msg, depth_max_m=depth_max_m)
+        return decode_compressed(msg, depth_max_m=depth_max_m, max_pixels=max_pixels)
+    return decode_raw(msg, depth_max_m=depth_max_m, max_pixels=max_pixels)
 
 
 def header_stamp_ns(raw: bytes | memoryview, *, ros2: bool) -> int:

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uniskill_data.config import DEFAULT_MAX_PIXELS
 from uniskill_data.errors import SourceError
+from uniskill_data.image_files import check_pixels
 
 
 def decode_span(
@@ -25,6 +27,7 @@ def decode_span(
     span_end_s: float,
     tolerance_s: float,
     episode: str,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
 ) -> Iterator[np.ndarray]:
     """RGB frames whose times (seconds from the stream start) match ``expected_s`` one to one.
 
@@ -45,6 +48,7 @@ def decode_span(
         if not container.streams.video:
             raise SourceError("container has no video stream", path=str(path), episode=episode)
         stream = container.streams.video[0]
+        check_pixels(stream.codec_context.width, stream.codec_context.height, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"
         tb = float(stream.time_base)
         start_pts = stream.start_time or 0

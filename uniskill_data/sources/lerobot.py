@@ -50,6 +50,7 @@ from uniskill_data.episode import Episode
 from uniskill_data.errors import MissingDependencyError, SourceError
 from uniskill_data.sources._video_span import decode_span
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
+from uniskill_data.stages.limits import PixelLimited
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
@@ -419,7 +420,8 @@ class LeRobotSource(Source):
             camera=cam,
             fps=ds.fps,
             timestamps=ts - ts[0],
-            frames=lambda: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol, episode=eid),
+            frames=PixelLimited(lambda max_pixels: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol,
+                                                               episode=eid, max_pixels=max_pixels)),
             path=str(video),
             language="; ".join(tasks) if tasks else None,
             actions=rows.get(ACTION_KEY),

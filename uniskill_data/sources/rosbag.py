@@ -43,11 +43,13 @@ from uniskill_data.sources._ros_images import (
     IMAGE_TYPES,
     RAW_ENCODINGS,
     UnknownEncoding,
+    declared_size,
     decode_image,
     header_stamp_ns,
     parse_format,
 )
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
+from uniskill_data.stages.limits import PixelLimited
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
@@ -276,12 +278,18 @@ class RosbagSource(Source):
         window = (int(times.log_ns[i0]), int(times.log_ns[i1 - 1]) + 1)
         ts = (key_ns - key_ns[0]).astype(np.float64) / 1e9
         first = times.first_msg
+        try:  # the first message's size, so frames.max_pixels refuses a bomb before any decoding
+            width, height = declared_size(first, msgtype)
+        except UnknownEncoding as exc:
+            raise SourceError(f"topic {topic}, message 0: {exc}", path=str(bag), episode=ref.key) from None
         extra = {
             "topic": topic,
             "msgtype": msgtype,
             "time": self.options.time,
             "start_ns": int(key_ns[0]),
             "encoding": str(first.format if msgtype == COMPRESSED_TYPE else first.encoding),
+            "width": width,
+            "height": height,
         }
         return Episode(
             id=ref.key,
@@ -290,7 +298,8 @@ class RosbagSource(Source):
             camera=topic,
             fps=fps_from_timestamps(ts),
             timestamps=ts,
-            frames=lambda: self._frames(bag, topic, key_ns, window, ref.key),
+            # Every message's own size is checked too, against the limit the build sets.
+            frames=PixelLimited(lambda max_pixels: self._frames(bag, topic, key_ns, window, ref.key, max_pixels)),
             path=str(bag),
             source_indices=np.arange(i0, i1, dtype=np.int64),
             extra=extra,
@@ -314,7 +323,8 @@ class RosbagSource(Source):
                 episode=episode,
             )
 
-    def _frames(self, bag: Path, topic: str, key_ns: np.ndarray, window: tuple[int, int], episode: str):
+    def _frames(self, bag: Path, topic: str, key_ns: np.ndarray, window: tuple[int, int], episode: str,
+                max_pixels: int):
         """One pass over the topic's messages in the episode's log-time window, decoding each."""
         reader = self._checkout(bag, episode)
         use_header = self.options.time == "header"
@@ -336,7 +346,7 @@ class RosbagSource(Source):
                             episode=episode,
                         )
                     frame = decode_image(reader.deserialize(raw, conn.msgtype), conn.msgtype,
-                                         depth_max_m=self.options.depth_max_m)
+                                         depth_max_m=self.options.depth_max_m, max_pixels=max_pixels)
                 except UnknownEncoding as exc:
                     raise SourceError(f"topic {topic}, message {n}: {exc}", path=str(bag), episode=episode) from None
                 yield frame
