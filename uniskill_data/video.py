@@ -118,9 +118,14 @@ def _check_not_truncated(container, ts: np.ndarray, fps: float, path: Path, epis
 
 
 def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0,
-                  max_pixels: int = DEFAULT_MAX_PIXELS) -> Iterator[np.ndarray]:
+                  max_pixels: int = DEFAULT_MAX_PIXELS, pts: np.ndarray | None = None) -> Iterator[np.ndarray]:
     """Every frame as RGB uint8 (H, W, 3), in presentation order, in one sequential pass. A
-    stream declaring more than ``max_pixels`` per frame is refused before decoding."""
+    stream declaring more than ``max_pixels`` per frame is refused before decoding.
+
+    ``pts`` (``probe_timestamps``' sorted presentation timestamps): every decoded frame must come
+    out at its place in that order. The decoder reorders B-frames itself, but a stream without
+    B-frames whose pts go back is output in decode order, so its frames would be paired with
+    the wrong times (a player shows them by pts): that is refused, not re-sorted."""
     import av
 
     path = Path(path)
@@ -134,6 +139,10 @@ def decode_frames(path: str | Path, *, episode: str | None = None, stream_index:
         n = 0
         try:
             for frame in container.decode(stream):
+                if pts is not None and n < len(pts) and frame.pts is not None and frame.pts != pts[n]:
+                    raise SourceError(
+                        f"decoded frame {n} has pts {frame.pts} where presentation order puts pts {int(pts[n])}: "
+                        "the stream's timestamps go back without B-frame reordering", path=str(path), episode=episode)
                 yield frame.to_ndarray(format="rgb24")
                 n += 1
         except av.error.FFmpegError as exc:
@@ -157,7 +166,7 @@ def video_episode(
         camera=camera,
         fps=timing.fps,
         timestamps=timing.timestamps,
-        frames=lambda: decode_frames(path, episode=id),
+        frames=lambda: decode_frames(path, episode=id, pts=timing.pts),
         path=str(path),
         language=language,
         extra={"codec": timing.codec, "width": timing.width, "height": timing.height, **(extra or {})},
