@@ -131,6 +131,43 @@ def parse_source(options: dict, max_frames: int = 10_000) -> dict:
     return _outcome(run)
 
 
+def encode_source(pipeline: dict) -> dict:
+    """What a build does with each episode of a one-source pipeline: list, open, check limits,
+    draw pairs, decode, resize and encode (EncodeEpisode). Per episode: ok (with its frame count
+    and size) or skipped (with the reason); the sample's metadata must be strict JSON (the
+    manifest refuses NaN and inf)."""
+    import json as _json
+
+    from uniskill_data.build_task import episode_key
+    from uniskill_data.config import PipelineConfig
+    from uniskill_data.errors import SourceError
+    from uniskill_data.sources import Skipped, source_class
+    from uniskill_data.stages.encode import EncodeEpisode
+
+    def run():
+        cfg = PipelineConfig.model_validate(pipeline)
+        opts = cfg.sources[0]
+        source = source_class(opts.kind)(opts)
+        encode = EncodeEpisode(cfg.frames, cfg.pairs_for(opts), kind=opts.kind)
+        episodes = []
+        for unit, ref in enumerate(source.list_episodes()):
+            if isinstance(ref, Skipped):
+                episodes.append({"outcome": "skipped", "reason": ref.reason, "path": ref.path, "episode": ref.episode})
+                continue
+            try:
+                ep = source.open_episode(ref)
+                width, height = ep.extra.get("width"), ep.extra.get("height")
+                sample = encode(ep, episode_key(unit))
+                _json.dumps(sample.meta, allow_nan=False)
+                episodes.append({"outcome": "ok", "episode": ep.id, "frames": len(sample.frames),
+                                 "timestamp_source": ep.extra.get("timestamp_source"), "size": [width, height]})
+            except SourceError as exc:
+                episodes.append({"outcome": "skipped", "reason": exc.reason, "path": exc.path, "episode": exc.episode})
+        return {"episodes": episodes}
+
+    return _outcome(run)
+
+
 def write_bytes(path: str, hex_data: str) -> dict:
     Path(path).write_bytes(bytes.fromhex(hex_data))
     return {"outcome": "ok"}

@@ -122,7 +122,7 @@ class BridgeSource(Source):
             if len(ts) != steps:
                 raise SourceError(f"time_stamp has {len(ts)} entries but {camera}/ has {steps} frames",
                                   path=str(obs_path), episode=ref.key)
-            if np.all(np.diff(ts) > 0):
+            if np.all(np.isfinite(ts)) and np.all(np.diff(ts) > 0):  # else nominal, as documented
                 timestamps, ts_source = ts - ts[0], "obs_dict.time_stamp"
         state = None
         if self.options.state_key is not None and self.options.state_key in obs:

@@ -233,7 +233,7 @@ class DroidSource(Source):
                                 f"{key} has {len(ms)} entries but the trajectory has {steps} steps",
                                 path=str(path), episode=episode,
                             )
-                        if np.all(np.diff(ms) > 0):
+                        if np.all(np.isfinite(ms)) and np.all(np.diff(ms) > 0):  # else the next clock
                             timestamps, source = (ms - ms[0]) / 1000.0, name
                             break
                 if timestamps is None:

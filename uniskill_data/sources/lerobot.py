@@ -402,6 +402,8 @@ class LeRobotSource(Source):
             raise SourceError("no such episode or video key in the metadata", path=str(self.root), episode=eid)
         rows = self._episode_rows(meta, eid)
         ts = rows["timestamp"].astype(np.float64)
+        if not len(ts):  # a zero-frame episode: refused before ts[-1] below
+            raise SourceError("the episode has no frames (no rows in its data parquet)", path=str(meta.data_file), episode=eid)
         video, from_s, to_s = meta.videos[cam]
         if np.isfinite(to_s) and ts[-1] + from_s >= to_s + self.options.tolerance_s:
             raise SourceError(

@@ -189,6 +189,8 @@ class LiberoSource(Source):
                 path=str(path), episode=key,
             )
         steps = images.shape[0]
+        if not steps:  # before the reshapes below, which fail on empty arrays
+            raise SourceError(f"`{group}/{image_key}` has no frames", path=str(path), episode=key)
         actions = np.asarray(need("actions")[()], dtype=np.float64)
         actions = actions.reshape(len(actions), -1)
         cols = []
