@@ -10,6 +10,12 @@ path: never another exception, a hang, or a dead process.
 
 CI budget: ``UNISKILL_FUZZ_EXAMPLES`` examples per format (default 6, fixed seed through
 ``derandomize``). The longer run of the README: ``UNISKILL_FUZZ_EXAMPLES=500``.
+
+Fixtures are tiny (2 frames, one camera where the writer allows it) so a mutation lands in a
+header or index as often as in pixel data, and so the file stays well under 60 s. LeRobot is
+fuzzed in its v2.1 layout in CI, which this package parses itself; the v3.0 layout is read
+through lerobot's ``LeRobotDatasetMetadata``, whose import (torch, ``datasets``) alone costs
+25 s here, so it joins only the longer run (``UNISKILL_FUZZ_EXAMPLES`` > 6).
 """
 
 from __future__ import annotations
@@ -28,7 +34,12 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 EXAMPLES = int(os.environ.get("UNISKILL_FUZZ_EXAMPLES", "6"))
-KINDS = fixture_kinds()
+TINY = {"bridge": dict(frames=2, cameras=1), "droid": dict(frames=2), "h2o": dict(frames=2, cameras=("cam4",)),
+        "lerobot": dict(frames=2, episodes=2, version="v2.1"), "libero": dict(frames=2), "rosbag": dict(frames=2),
+        "ssv2": dict(frames=4)}
+KINDS = [(k, TINY.get(k, {})) for k in fixture_kinds()]
+if EXAMPLES > 6:
+    KINDS.append(("lerobot", dict(frames=2, episodes=2, version="v3.0")))
 # The parse files: metadata and containers first; for image folders two frames are enough.
 _IMAGE = {".jpg", ".png"}
 
@@ -69,10 +80,10 @@ def _mutate(data: bytes, op: str, where: float, value: int) -> bytes:
 
 
 @pytest.mark.timeout(600)
-@pytest.mark.parametrize("kind", KINDS)
-def test_fuzz_source(kind, tmp_path_factory, child):
+@pytest.mark.parametrize(("kind", "kw"), KINDS, ids=[k + ("-" + kw["version"] if "version" in kw else "") for k, kw in KINDS])
+def test_fuzz_source(kind, kw, tmp_path_factory, child):
     root = tmp_path_factory.mktemp(f"fuzz-{kind}")
-    info = fixture_module(kind).write_fixture(root / "data")
+    info = fixture_module(kind).write_fixture(root / "data", **kw)
     pristine = root / "pristine"
     shutil.copytree(root / "data", pristine)
     targets = _targets(root / "data")

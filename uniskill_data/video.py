@@ -43,6 +43,10 @@ def _open(path: Path, episode: str | None):
     if not container.streams.video:
         container.close()
         raise SourceError("container has no video stream", path=str(path), episode=episode)
+    if container.streams.video[0].codec_context is None:  # a cut header: no codec, no size
+        container.close()
+        raise SourceError("the video stream has no codec FFmpeg can open (truncated or corrupt header?)",
+                          path=str(path), episode=episode)
     return container
 
 

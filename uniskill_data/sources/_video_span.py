@@ -17,7 +17,7 @@ import numpy as np
 
 from uniskill_data.config import DEFAULT_MAX_PIXELS
 from uniskill_data.errors import SourceError
-from uniskill_data.image_files import check_pixels
+from uniskill_data.stages.limits import check_stream_pixels
 
 
 def decode_span(
@@ -48,7 +48,7 @@ def decode_span(
         if not container.streams.video:
             raise SourceError("container has no video stream", path=str(path), episode=episode)
         stream = container.streams.video[0]
-        check_pixels(stream.codec_context.width, stream.codec_context.height, max_pixels, path=str(path), episode=episode)
+        check_stream_pixels(stream, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"
         tb = float(stream.time_base)
         start_pts = stream.start_time or 0

@@ -32,6 +32,16 @@ class PixelLimited:
         return self.read(self.max_pixels)
 
 
+def check_stream_pixels(stream, max_pixels: int, *, path: str, episode: str | None) -> None:
+    """A PyAV video stream's declared frame size against ``max_pixels``, before any decoding. A
+    stream whose codec FFmpeg could not identify (a cut or corrupt header) has no size: refused."""
+    ctx = stream.codec_context
+    if ctx is None:
+        raise SourceError("the video stream has no codec FFmpeg can open (truncated or corrupt header?)",
+                          path=path, episode=episode)
+    check_pixels(ctx.width, ctx.height, max_pixels, path=path, episode=episode)
+
+
 def check_episode_limits(episode: Episode, frames: FramesConfig) -> None:
     """Raise SourceError if the episode's declared size is over the limits. Reads headers only:
     image files' own headers, or the width/height a source probed; and makes every later frame
