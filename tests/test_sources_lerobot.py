@@ -275,3 +275,32 @@ def test_real_v21_unitree_g1_sample():
         assert frame.shape == (480, 640, 3)
         n += 1
     assert n == 221
+
+
+def test_v30_late_start_matches_lerobots_own_decode(tmp_path, monkeypatch):
+    """A v3.0 file whose stream starts one frame late (start_time != 0), episode by episode and
+    frame by frame against LeRobotDataset's own decode (absolute pts, as lerobot's video_utils)."""
+    import av
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    info = fx.write_fixture(tmp_path / "ds", frames=5, episodes=2, start_frames=1)
+    video = tmp_path / "ds/videos/observation.images.top/chunk-000/file-000.mp4"
+    with av.open(str(video)) as c:
+        assert c.streams.video[0].start_time > 0  # the variant under test
+    ref = LeRobotDataset(repo_id="local/ds", root=tmp_path / "ds", video_backend="pyav")
+    src = _source(info, cameras=["top"])
+    eps = [src.open_episode(r) for r in _split(src)[0]]
+    assert [e.extra["from_timestamp"] for e in eps] == [0.1, 0.6]
+    k = 0
+    for ep in eps:
+        ours = list(ep.iter_frames())
+        assert len(ours) == ep.num_frames
+        for i, frame in enumerate(ours):
+            item = ref[k]
+            assert int(item["episode_index"]) == ep.extra["episode_index"] and int(item["frame_index"]) == i
+            theirs = (item["observation.images.top"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+            assert read_index(frame) == read_index(theirs) == k, f"{ep.id} frame {i}"
+            np.testing.assert_array_equal(frame, theirs)
+            k += 1

@@ -6,6 +6,12 @@ v2.1 stores one episode per file. Either way we seek once (to the keyframe at or
 episode's first frame), decode forward, drop the frames before the span, and stop at its end, so
 an episode costs one decode of its own frames plus at most one GOP of lead-in, never one seek per
 frame index.
+
+Times are absolute: a frame is at ``frame.pts * time_base``, never measured from the stream's
+``start_time``, because that is what lerobot's own decoder does (``video_utils.py``,
+``decode_video_frames_pyav``: ``current_ts = frame.pts * stream.time_base``, queried at
+``from_timestamp + timestamp``). The two agree only when the stream starts at 0; for a file
+whose first frame starts late, relative times shift every episode by that offset.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ def decode_span(
     tolerance_s: float,
     episode: str,
 ) -> Iterator[np.ndarray]:
-    """RGB frames whose times (seconds from the stream start) match ``expected_s`` one to one.
+    """RGB frames whose absolute times (``pts * time_base``) match ``expected_s`` one to one.
 
     ``expected_s`` are the dataset's per-frame times within the file; ``span_end_s`` is where the
     episode's span ends (``inf`` when the file holds just this episode). A frame off by more than
@@ -47,11 +53,11 @@ def decode_span(
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
         tb = float(stream.time_base)
-        start_pts = stream.start_time or 0
         first = float(expected_s[0])
         if first > tolerance_s:
-            # Seek in stream time-base units; backward lands on the keyframe at or before `first`.
-            container.seek(start_pts + max(int(round(first / tb)) - 1, 0), backward=True, any_frame=False, stream=stream)
+            # As lerobot seeks: absolute stream time-base units, one tick early; backward lands on
+            # the keyframe at or before `first`.
+            container.seek(max(int(round(first / tb)) - 1, 0), backward=True, any_frame=False, stream=stream)
         expected = [float(t) for t in expected_s]  # list indexing: cheaper per frame than numpy scalars
         n, total = 0, len(expected)
         try:
@@ -62,7 +68,7 @@ def decode_span(
                         path=str(path),
                         episode=episode,
                     )
-                t = (frame.pts - start_pts) * tb
+                t = frame.pts * tb
                 if n == 0 and t < first - tolerance_s:
                     continue  # lead-in from the keyframe before the episode
                 if n == total:
