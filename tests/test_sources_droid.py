@@ -18,7 +18,9 @@ from uniskill_data.errors import ConfigError, SourceError
 from uniskill_data.sources import Skipped
 from uniskill_data.sources.droid import DroidSource
 
-FIRST = "AUTOLab/success/2023-07-07/Fri_Jul__7_10:24:36_2023"
+FIRST = "AUTOLab/success/2023-07-07/Fri_Jul__7_10:24:36_2023"  # ext1 <serial>.mp4 is side-by-side stereo
+SECOND = "AUTOLab/success/2023-07-08/Sat_Jul__8_09:01:02_2023"  # ext1 MP4 one frame short (droid#54)
+V = fixture.VERSION
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +35,7 @@ def source(root: Path, **options) -> DroidSource:
 
 def test_success_only_ext1_with_real_timestamps_actions_state(dataset):
     root, info = dataset
-    src = source(root)
+    src = source(root)  # droid_raw/, above the release-version folder 1.0.1/
     refs = list(src.list_episodes())
     assert [r.key for r in refs] == list(info["episodes"])
     for ref in refs:
@@ -45,15 +47,25 @@ def test_success_only_ext1_with_real_timestamps_actions_state(dataset):
         assert ep.extra["timestamp_source"] == "camera_estimated_capture"
         assert ep.extra["container_fps"] == 60.0  # the MP4's nominal rate is not real time
         assert ep.language == want["language"] and ep.extra["uuid"] == want["uuid"]
+        n = ep.num_frames
         with h5py.File(Path(ref.path) / "trajectory.h5") as f:
+            assert len(f["action/cartesian_position"]) == want["steps"]
             np.testing.assert_array_equal(
-                ep.actions, np.c_[f["action/cartesian_position"][()], f["action/gripper_position"][()]])
+                ep.actions, np.c_[f["action/cartesian_position"][:n], f["action/gripper_position"][:n]])
             np.testing.assert_array_equal(
-                ep.state, np.c_[f["observation/robot_state/cartesian_position"][()],
-                                f["observation/robot_state/gripper_position"][()]])
+                ep.state, np.c_[f["observation/robot_state/cartesian_position"][:n],
+                                f["observation/robot_state/gripper_position"][:n]])
         frames = list(ep.iter_frames())
         assert [read_index(f) for f in frames] == list(range(ep.num_frames))
         assert {marker_corner(f) for f in frames} == {"top-left"}
+        assert {f.shape for f in frames} == {(want["height"], want["width"], 3)}
+        assert ep.extra.get("stereo") == ("left" if want["stereo"] else None)
+        if want["truncated"]:
+            assert ep.extra["truncated"] == {"video_frames": n, "trajectory_steps": n + 1, "kept": n}
+            assert ep.extra["notices"] == ["truncated"]
+        else:
+            assert "truncated" not in ep.extra and "notices" not in ep.extra
+        assert ep.extra["timestamps_json"]["compared"] == n and ep.extra["timestamps_json"]["disagree"] == 0
         assert ep.path.endswith(f"{fixture.SERIALS['ext1']}.mp4")
 
 
@@ -72,7 +84,8 @@ def test_cameras_failures_annotations_and_keys(dataset):
 
 def test_lab_folder_as_root(dataset):
     root, _ = dataset
-    assert [r.key for r in source(root / "AUTOLab").list_episodes()][0] == f"{FIRST}/ext1"
+    assert [r.key for r in source(root / V / "AUTOLab").list_episodes()][0] == f"{FIRST}/ext1"
+    assert [r.key for r in source(root / V).list_episodes()] == [r.key for r in source(root).list_episodes()]
 
 
 def _copy(root: Path, tmp_path: Path) -> Path:
@@ -83,7 +96,7 @@ def _copy(root: Path, tmp_path: Path) -> Path:
 
 def test_timestamp_fallbacks(tmp_path, dataset):
     root = _copy(dataset[0], tmp_path)
-    h5 = root / FIRST / "trajectory.h5"
+    h5 = root / V / FIRST / "trajectory.h5"
     with h5py.File(h5, "a") as f:
         del f[f"observation/timestamp/cameras/{fixture.SERIALS['ext1']}_estimated_capture"]
         step = f["observation/timestamp/control/step_start"][()]
@@ -120,7 +133,7 @@ def _open_first(root: Path):
         ("no_video", "video .*missing"),
         ("truncated_h5", "not a readable HDF5"),
         ("no_action_key", "action/gripper_position"),
-        ("short_video", "7 frames but trajectory.h5 has 9 steps"),
+        ("short_video", "6 frames but trajectory.h5 has 9 steps"),
         ("length_mismatch", "trajectory_length is 99"),
         ("truncated_video", "not a readable video"),
         ("timestamps_short", "estimated_capture has 5 entries"),
@@ -128,7 +141,7 @@ def _open_first(root: Path):
 )
 def test_bad_inputs_name_file_and_episode(tmp_path, dataset, damage, problem):
     root = _copy(dataset[0], tmp_path)
-    traj = root / FIRST
+    traj = root / V / FIRST
     meta_path = next(traj.glob("metadata_*.json"))
     meta = json.loads(meta_path.read_text())
     mp4 = traj / "recordings" / "MP4" / f"{fixture.SERIALS['ext1']}.mp4"
@@ -144,7 +157,7 @@ def test_bad_inputs_name_file_and_episode(tmp_path, dataset, damage, problem):
         with h5py.File(h5, "a") as f:
             del f["action/gripper_position"]
     elif damage == "short_video":
-        write_index_video(mp4, 7, 36, 64, 60, "libx264")
+        write_index_video(mp4, 6, 36, 64, 60, "libx264")  # 3 short: more than the 2 truncated
     elif damage == "length_mismatch":
         meta["trajectory_length"] = 99
         meta_path.write_text(json.dumps(meta))
@@ -164,6 +177,84 @@ def test_bad_inputs_name_file_and_episode(tmp_path, dataset, damage, problem):
 
 def test_incomplete_trajectory_is_skipped(tmp_path, dataset):
     root = _copy(dataset[0], tmp_path)
-    next((root / FIRST).glob("metadata_*.json")).unlink()
+    next((root / V / FIRST).glob("metadata_*.json")).unlink()
     first = next(iter(source(root).list_episodes()))
     assert isinstance(first, Skipped) and "metadata" in first.reason and first.episode == FIRST
+
+
+def test_stereo_serial_mp4_gives_its_left_view(dataset):
+    root, info = dataset
+    src = source(root)
+    ep = src.open_episode(next(iter(src.list_episodes())))
+    assert ep.id == f"{FIRST}/ext1" and ep.extra["stereo"] == "left"
+    frames = list(ep.iter_frames())
+    assert [read_index(f) for f in frames] == list(range(ep.num_frames))  # never the right view's i + 500
+    assert all(f.shape == (36, 64, 3) and f.flags["C_CONTIGUOUS"] for f in frames)
+
+
+def test_one_frame_short_video_is_truncated_not_dropped(dataset):
+    root, info = dataset
+    src = source(root)
+    ref = next(r for r in src.list_episodes() if r.key == f"{SECOND}/ext1")
+    ep = src.open_episode(ref)
+    steps = info["episodes"][ref.key]["steps"]
+    assert ep.num_frames == steps - 1 and len(ep.actions) == len(ep.state) == steps - 1
+    assert len(list(ep.iter_frames())) == steps - 1
+    assert ep.extra["truncated"]["video_frames"] == steps - 1 and ep.extra["notices"] == ["truncated"]
+
+
+def test_longer_video_is_cut_to_the_trajectory(tmp_path, dataset):
+    root = _copy(dataset[0], tmp_path)
+    steps = dataset[1]["episodes"][f"{FIRST}/ext1"]["steps"]
+    write_index_video(root / V / FIRST / "recordings/MP4" / f"{fixture.SERIALS['ext1']}.mp4", steps + 2, 36, 64, 60,
+                      "libx264")
+    src = source(root)
+    ep = src.open_episode(next(iter(src.list_episodes())))
+    assert ep.num_frames == steps and ep.extra["truncated"] == {"video_frames": steps + 2, "trajectory_steps": steps,
+                                                                "kept": steps}
+    assert [read_index(f) for f in ep.iter_frames()] == list(range(steps))
+
+
+def test_timestamps_json_disagreement_is_reported(tmp_path, dataset):
+    root = _copy(dataset[0], tmp_path)
+    path = root / V / SECOND / "recordings/MP4" / f"{fixture.SERIALS['ext1']}_timestamps.json"
+    stamps = json.loads(path.read_text())
+    stamps[3] += 7
+    path.write_text(json.dumps(stamps))
+    src = source(root)
+    ep = src.open_episode(next(r for r in src.list_episodes() if r.key == f"{SECOND}/ext1"))
+    check = ep.extra["timestamps_json"]
+    assert (check["disagree"], check["first_disagreement"], check["compared"]) == (1, 3, ep.num_frames)
+    assert ep.extra["notices"] == ["truncated", "timestamps_json_disagree"]
+    assert len(list(ep.iter_frames())) == ep.num_frames  # reported, nothing dropped
+    path.write_text("{not json")
+    with pytest.raises(SourceError, match="unreadable timestamps JSON") as err:
+        src.open_episode(next(r for r in src.list_episodes() if r.key == f"{SECOND}/ext1"))
+    assert err.value.path == str(path)
+
+
+def test_release_root_versions(tmp_path, dataset):
+    root = _copy(dataset[0], tmp_path)
+    shutil.copytree(root / V, root / "1.0.0")
+    skipped = list(source(root).list_episodes())
+    assert len(skipped) == 1 and isinstance(skipped[0], Skipped)
+    assert "1.0.0, 1.0.1" in skipped[0].reason and "point `path` at one of them" in skipped[0].reason
+    assert [r.key for r in source(root / "1.0.0").list_episodes()][0] == f"{FIRST}/ext1"
+    empty = tmp_path / "empty"
+    (empty / "README").mkdir(parents=True)
+    skipped = list(source(empty).list_episodes())
+    assert "droid_raw/<version>/" in skipped[0].reason
+
+
+@pytest.mark.timeout(180)
+def test_build_counts_truncations_per_source(tmp_path, dataset):
+    from uniskill_data.build import run_build
+
+    root, info = dataset
+    cfg = load_pipeline(data={
+        "sources": [{"kind": "droid", "path": str(root), "embodiment": "franka"}],
+        "pairs": {"k_frames": 2, "per_episode": 2}, "frames": {"size": 32},
+    })
+    manifest = run_build(cfg, tmp_path / "out", workers=1, progress=False)
+    assert manifest.sources[0].episodes == 2 and not manifest.report.skipped
+    assert manifest.sources[0].extra["notices"] == {"truncated": 1}

@@ -41,6 +41,10 @@ class BuildStats:
         s.duration_hist = _add(s.duration_hist, DURATION_EDGES, [duration])
         k = [ts[j] - ts[t] for t, j in meta["pairs"]]
         s.k_seconds_hist = _add(s.k_seconds_hist, K_EDGES, k)
+        for notice in (meta.get("extra") or {}).get("notices", ()):
+            # Episodes a source kept with a caveat (e.g. droid "truncated"), counted per kind.
+            counts = s.extra.setdefault("notices", {})
+            counts[notice] = counts.get(notice, 0) + 1
         depth = meta.get("depth")
         if depth and depth.get("frames"):
             # The raw (pre-normalisation) model output range: degenerate inputs show up here.

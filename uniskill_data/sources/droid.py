@@ -6,15 +6,33 @@ Layout::
         metadata_<uuid>.json          uuid, lab, current_task, trajectory_length, <cam>_cam_serial, ...
         trajectory.h5                 action/*, observation/robot_state/*, observation/timestamp/*
         recordings/MP4/<serial>.mp4   (+ <serial>-stereo.mp4, side by side; not read)
+        recordings/MP4/<serial>_timestamps.json   (some releases) per-frame received times, ms
 
-``<root>`` may also be one lab folder. A trajectory folder without ``metadata_<uuid>.json`` is
+``<root>`` may also be one lab folder, or the release folder above the version
+(``droid_raw/`` holding ``1.0.1/<LAB>/...``): a single version folder is read; several are an
+error naming them. A trajectory folder without ``metadata_<uuid>.json`` is
 incomplete (DROID's own validity marker) and is skipped. With ``success_only`` (default, as in the
 official UniSkill code) only ``success/`` is read.
 
 One episode per (trajectory, camera), id ``<LAB>/success/<date>/<time>/<camera>``. Cameras
 ``wrist``, ``ext1`` (default) and ``ext2`` map to MP4 files through the metadata's
 ``<camera>_cam_serial``. MP4 frame i is control step i (DROID's own reader seeks frame i for
-step i), so the MP4 must hold exactly ``trajectory_length`` frames.
+step i). A video up to ``SHORT_VIDEO_TOLERANCE`` frames shorter or longer than the trajectory
+(droid-dataset/droid#54: "MP4 seems to have one less frame than trajectory.h5") is truncated to
+the shorter of the two, as the official loaders do (``trajectory_utils/misc.py``
+``load_trajectory`` stops at the first frame it cannot read); ``extra.truncated`` records both
+counts and ``extra.notices`` carries ``"truncated"``, which the build counts per source. A larger
+mismatch is a SourceError with both counts.
+
+``<serial>.mp4`` may itself be side-by-side stereo (DROID's ``MP4Reader`` splits every frame at
+``width // 2`` into ``_left`` / ``_right``; rerun's DROID example splits at 1280 px): a frame
+wider than ``STEREO_ASPECT`` x its height is taken as stereo and its left view is emitted
+(``extra.stereo = "left"``).
+
+``<serial>_timestamps.json``, where present, is DROID's per-frame received time (``MP4Reader``
+compares it with ``observation/timestamp/cameras/<serial>_frame_received`` and stops at the first
+disagreement). Here it is checked the same way and disagreements are reported, not dropped:
+``extra.timestamps_json`` has the counts, ``extra.notices`` gets ``"timestamps_json_disagree"``.
 
 Timing: 15 Hz control. The MP4s were written with the ZED's nominal 60 fps, so their container
 timestamps are not real time; timestamps come from ``trajectory.h5`` instead:
@@ -35,6 +53,8 @@ them in ``extra.language_instructions``; else the metadata's ``current_task``.
 from __future__ import annotations
 
 import json
+import itertools
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -49,6 +69,11 @@ from uniskill_data.video import decode_frames
 FPS = 15.0
 CAMERAS = ("wrist", "ext1", "ext2")
 OUTCOMES = ("success", "failure")
+# droid#54: videos one frame short of trajectory.h5 are common; allow a little slack either way.
+SHORT_VIDEO_TOLERANCE = 2
+# A ZED view is 16:9 (1280x720); side by side it is 32:9. Anything wider than 3:1 is stereo.
+STEREO_ASPECT = 3.0
+VERSION_DIR = re.compile(r"^\d+(\.\d+)+$")  # droid_raw/1.0.1/
 
 
 class DroidOptions(SourceOptions):
@@ -84,21 +109,41 @@ class DroidSource(Source):
         return self.options.cameras or ["ext1"]
 
     # -- listing -------------------------------------------------------------------------------
-    def _labs(self) -> list[Path]:
-        if any((self.root / o).is_dir() for o in OUTCOMES):
-            return [self.root]  # the root is one lab
-        return sorted(p for p in self.root.iterdir() if p.is_dir() and any((p / o).is_dir() for o in OUTCOMES))
+    @staticmethod
+    def _labs_in(root: Path) -> list[Path]:
+        if any((root / o).is_dir() for o in OUTCOMES):
+            return [root]  # the root is one lab
+        return sorted(p for p in root.iterdir() if p.is_dir() and any((p / o).is_dir() for o in OUTCOMES))
+
+    def _data_root(self) -> Path:
+        """The folder holding the labs: the root, or its one release-version folder (``1.0.1``)."""
+        if self._labs_in(self.root):
+            return self.root
+        versions = sorted(p for p in self.root.iterdir() if p.is_dir() and VERSION_DIR.match(p.name) and self._labs_in(p))
+        if len(versions) > 1:
+            names = ", ".join(p.name for p in versions)
+            raise SourceError(f"several DROID release versions ({names}): point `path` at one of them", path=str(self.root))
+        return versions[0] if versions else self.root
 
     def list_episodes(self) -> Iterator[EpisodeRef | Skipped]:
         if not self.root.is_dir():
             yield Skipped(str(self.root), "DROID root does not exist or is not a directory")
             return
-        labs = self._labs()
+        try:
+            root = self._data_root()
+        except SourceError as exc:
+            yield Skipped(exc.path or str(self.root), exc.reason)
+            return
+        labs = self._labs_in(root)
         if not labs:
-            yield Skipped(str(self.root), "no <LAB>/success or <LAB>/failure folders under the root")
+            yield Skipped(
+                str(self.root),
+                "no <LAB>/success or <LAB>/failure folders under the root (point `path` at droid_raw/<version>/, "
+                "e.g. droid_raw/1.0.1, or at one lab folder)",
+            )
             return
         outcomes = OUTCOMES[:1] if self.options.success_only else OUTCOMES
-        base = self.root.parent if labs == [self.root] else self.root
+        base = root.parent if labs == [root] else root
         n = 0
         for lab in labs:
             for outcome in outcomes:
@@ -166,12 +211,29 @@ class DroidSource(Source):
                 f"metadata trajectory_length is {declared} but trajectory.h5 has {steps} steps",
                 path=str(meta_path), episode=ref.key,
             )
-        frames_in_video, container_fps = _mp4_frame_count(mp4, ref.key)
+        frames_in_video, container_fps, (width, height) = _mp4_frame_count(mp4, ref.key)
+        notices: list[str] = []
+        extra_checks: dict = {}
+        n = min(frames_in_video, steps)
         if frames_in_video != steps:
-            raise SourceError(
-                f"video has {frames_in_video} frames but trajectory.h5 has {steps} steps (one frame per step expected)",
-                path=str(mp4), episode=ref.key,
-            )
+            if abs(frames_in_video - steps) > SHORT_VIDEO_TOLERANCE:
+                raise SourceError(
+                    f"video has {frames_in_video} frames but trajectory.h5 has {steps} steps (one frame per step "
+                    f"expected; up to {SHORT_VIDEO_TOLERANCE} apart is truncated to the shorter)",
+                    path=str(mp4), episode=ref.key,
+                )
+            notices.append("truncated")
+            extra_checks["truncated"] = {"video_frames": frames_in_video, "trajectory_steps": steps, "kept": n}
+            timestamps, actions, state = timestamps[:n], actions[:n], state[:n]
+        stereo = width > STEREO_ASPECT * height
+        if stereo:
+            extra_checks["stereo"] = "left"
+        received = self._frame_received(traj / "trajectory.h5", serial, n, ref.key)
+        check = _check_timestamps_json(mp4.with_name(f"{serial}_timestamps.json"), received, n, ref.key)
+        if check is not None:
+            extra_checks["timestamps_json"] = check
+            if check["disagree"]:
+                notices.append("timestamps_json_disagree")
         uuid = meta.get("uuid")
         language, instructions = self._language(uuid, meta)
         parts = ref.key.split("/")
@@ -191,6 +253,9 @@ class DroidSource(Source):
         }
         if instructions:
             extra["language_instructions"] = instructions
+        extra.update(extra_checks)
+        if notices:
+            extra["notices"] = notices
         return Episode(
             id=ref.key,
             source=self.label,
@@ -198,7 +263,7 @@ class DroidSource(Source):
             camera=camera,
             fps=FPS,
             timestamps=timestamps,
-            frames=lambda: decode_frames(mp4, episode=ref.key),
+            frames=lambda: _frames(decode_frames(mp4, episode=ref.key), n, stereo),
             path=str(mp4),
             language=language,
             actions=actions,
@@ -243,6 +308,42 @@ class DroidSource(Source):
             raise SourceError(f"HDF5 read failed (truncated?): {exc}", path=str(path), episode=episode) from None
 
 
+    def _frame_received(self, path: Path, serial: str, n: int, episode: str) -> np.ndarray | None:
+        """``<serial>_frame_received`` (ms), what DROID's MP4Reader compares its json with."""
+        h5py = require("h5py", "droid")
+        try:
+            with h5py.File(path, "r") as f:
+                key = f"observation/timestamp/cameras/{serial}_frame_received"
+                return np.asarray(f[key][()]).reshape(-1)[:n] if key in f else None
+        except OSError as exc:
+            raise SourceError(f"HDF5 read failed (truncated?): {exc}", path=str(path), episode=episode) from None
+
+
+def _frames(frames: Iterator[np.ndarray], n: int, stereo: bool) -> Iterator[np.ndarray]:
+    """The first ``n`` frames (a truncated episode stops early), left view of a stereo frame."""
+    for frame in itertools.islice(frames, n):
+        yield np.ascontiguousarray(frame[:, : frame.shape[1] // 2]) if stereo else frame
+
+
+def _check_timestamps_json(path: Path, received: np.ndarray | None, n: int, episode: str) -> dict | None:
+    """Compare ``<serial>_timestamps.json`` with the trajectory's frame_received, frame by frame."""
+    if not path.is_file():
+        return None
+    try:
+        stamps = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SourceError(f"unreadable timestamps JSON: {exc}", path=str(path), episode=episode) from None
+    if not isinstance(stamps, list) or not all(isinstance(t, int | float) for t in stamps):
+        raise SourceError("timestamps JSON is not a list of numbers", path=str(path), episode=episode)
+    out = {"file": path.name, "entries": len(stamps), "compared": 0, "disagree": 0, "first_disagreement": None}
+    if received is None:
+        return out
+    m = min(len(stamps), len(received), n)
+    bad = np.flatnonzero(np.asarray(stamps[:m], dtype=np.float64) != received[:m].astype(np.float64))
+    out.update(compared=int(m), disagree=int(len(bad)), first_disagreement=int(bad[0]) if len(bad) else None)
+    return out
+
+
 def _read(f, key: str, path: Path, episode: str) -> np.ndarray:
     if key not in f:
         raise SourceError(f"trajectory.h5 has no `{key}`", path=str(path), episode=episode)
@@ -261,8 +362,9 @@ def _columns(f, keys: list[str], path: Path, episode: str) -> np.ndarray:
     return np.concatenate(cols, axis=1).astype(np.float64, copy=False)
 
 
-def _mp4_frame_count(path: Path, episode: str) -> tuple[int, float | None]:
-    """Frames in the video from the MP4 index (no decoding); a demux pass if the index lacks it."""
+def _mp4_frame_count(path: Path, episode: str) -> tuple[int, float | None, tuple[int, int]]:
+    """Frames in the video from the MP4 index (no decoding; a demux pass if the index lacks it),
+    the container's rate and the frame size (width, height)."""
     import av
 
     from uniskill_data.video import probe_timestamps
@@ -274,11 +376,12 @@ def _mp4_frame_count(path: Path, episode: str) -> tuple[int, float | None]:
             stream = container.streams.video[0]
             rate = stream.average_rate or stream.guessed_rate
             n = stream.frames
+            size = (stream.codec_context.width, stream.codec_context.height)
     except av.error.FFmpegError as exc:
         raise SourceError(f"not a readable video: {exc}", path=str(path), episode=episode) from None
     if not n:
         n = len(probe_timestamps(path, episode=episode).timestamps)
-    return n, (float(rate) if rate else None)
+    return n, (float(rate) if rate else None), size
 
 
 SOURCE = DroidSource
