@@ -19,10 +19,11 @@ from uniskill_data.sources.ssv2 import SSv2Source
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "ssv2" / "ssv2_121896_with_sam_masks_vp8.webm"
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ssv2")
-    return root, fixture.write_fixture(root)
+@pytest.fixture(scope="module", params=["qualcomm", "20bn"])
+def dataset(request, tmp_path_factory):
+    """Both released namings of the label files: today's download and the original package."""
+    root = tmp_path_factory.mktemp(f"ssv2_{request.param}")
+    return root, fixture.write_fixture(root, naming=request.param)
 
 
 def source(root: Path, **options) -> SSv2Source:
@@ -57,11 +58,31 @@ def test_train_split_frames_timestamps_language(dataset):
 
 
 def test_validation_and_test_splits(dataset):
-    root, _ = dataset
+    root, info = dataset
     (val,) = episodes(source(root, split="validation"))
     assert val.id == "31" and val.language == "Putting a box on a surface"
     (test,) = episodes(source(root, split="test"))
-    assert test.id == "55" and test.language is None and test.extra["template"] is None
+    assert test.id == "55"
+    if info["naming"] == "qualcomm":  # test-answers.csv labels the test split
+        assert test.language == test.extra["template"] == "Tearing something into two pieces"
+        assert test.extra["label_index"] == 159 and test.extra["label_source"] == "test-answers.csv"
+        assert [r.key for r in source(root, split="test", templates=["Tearing [something] into two pieces"])
+                .list_episodes()] == ["55"]
+    else:
+        assert test.language is None and test.extra["template"] is None
+        with pytest.raises(ConfigError, match="test-answers.csv"):
+            list(source(root, split="test", templates=["Tearing [something] into two pieces"]).list_episodes())
+
+
+def test_bad_test_answers(tmp_path):
+    fixture.write_fixture(tmp_path, frames=4)
+    answers = tmp_path / "labels" / "test-answers.csv"
+    answers.write_text("55;Juggling something\n")
+    (skipped,) = list(source(tmp_path, split="test").list_episodes())
+    assert skipped.path == str(answers) and "Juggling something" in skipped.reason
+    answers.write_text("55 Tearing something into two pieces\n")
+    (skipped,) = list(source(tmp_path, split="test").list_episodes())
+    assert "line 1 is not `<id>;<template>`" in skipped.reason
 
 
 def test_template_allow_list(dataset):
@@ -108,7 +129,7 @@ def test_config_errors_name_the_key(dataset):
 
 
 def test_bad_inputs(tmp_path, dataset):
-    root, _ = dataset
+    root, info = dataset
     bad = tmp_path / "bad"
     shutil.copytree(root, bad)
     videos = bad / fixture.VIDEOS_DIR
@@ -123,12 +144,14 @@ def test_bad_inputs(tmp_path, dataset):
             list(ep.iter_frames())
         assert err.value.path == ref.path and err.value.episode == ref.key
 
-    (bad / "labels" / "something-something-v2-train.json").write_text("[{]")
+    train = bad / "labels" / fixture.label_file("train", info["naming"])
+    train.write_text("[{]")
     (skipped,) = list(source(bad).list_episodes())
-    assert isinstance(skipped, Skipped) and skipped.path.endswith("something-something-v2-train.json")
-    (bad / "labels" / "something-something-v2-train.json").unlink()
+    assert isinstance(skipped, Skipped) and skipped.path == str(train)
+    train.unlink()
     (skipped,) = list(source(bad).list_episodes())
     assert isinstance(skipped, Skipped) and "missing" in skipped.reason
+    assert "train.json or something-something-v2-train.json" in skipped.reason
 
 
 def test_real_vp8_sample_odd_width(tmp_path):

@@ -3,9 +3,16 @@
 Layout::
 
     <root>/20bn-something-something-v2/<id>.webm      (or the .webm files directly in <root>)
-    <root>/labels/something-something-v2-labels.json  {template without brackets: "index"}
-    <root>/labels/something-something-v2-{train,validation}.json  [{id, label, template, placeholders}]
-    <root>/labels/something-something-v2-test.json    [{id}]
+    <root>/labels/labels.json                 {template without brackets: "index"}
+    <root>/labels/{train,validation}.json     [{id, label, template, placeholders}]
+    <root>/labels/test.json                   [{id}]
+    <root>/labels/test-answers.csv            <id>;<template without brackets>   (one per line)
+
+That is the current (Qualcomm) download. The original 20BN package named the same files
+``something-something-v2-{labels,train,validation,test}.json``; both namings are read, the
+current one first. Where ``test-answers.csv`` exists, the test split gets its labels from it: the
+template text (no placeholders are published for test), its index in ``labels.json``, and
+``extra.label_source = "test-answers.csv"``; without it the test split has no language.
 
 One episode per video of the chosen ``split``, id = the video id. Videos are VP9 (some VP8, odd
 widths such as 427x240 occur), about 12 fps; timestamps are the container's presentation
@@ -35,7 +42,9 @@ from uniskill_data.errors import ConfigError, SourceError
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
 from uniskill_data.video import video_episode
 
-LABEL_FILE = "something-something-v2-{}.json"
+# Current Qualcomm download first, then the original 20BN names.
+LABEL_FILES = ("{}.json", "something-something-v2-{}.json")
+TEST_ANSWERS = ("test-answers.csv", "something-something-v2-test-answers.csv")
 DEFAULT_SKIP_FRONT = 0.4
 
 
@@ -51,7 +60,11 @@ class SSv2Options(SourceOptions):
         default="20bn-something-something-v2",
         description="Folder of <id>.webm under the root; if it does not exist the videos are read from the root.",
     )
-    labels_dir: str = Field(default="labels", description="Folder of the something-something-v2-*.json files.")
+    labels_dir: str = Field(
+        default="labels",
+        description="Folder of labels.json, train/validation/test.json, test-answers.csv (or the "
+        "something-something-v2-*.json names).",
+    )
     templates: list[str] | None = Field(
         default=None, description="Keep only these templates (text as in labels.json; brackets optional)."
     )
@@ -88,19 +101,47 @@ class SSv2Source(Source):
         super().__init__(options, source_index)
         self._entries: dict[str, dict] | None = None
         self._label_index: dict[str, str] | None = None
+        self._answered = False  # the test split got its labels from test-answers.csv
 
     # -- label files ---------------------------------------------------------------------------
     def _label_path(self, name: str) -> Path:
-        return self.root / self.options.labels_dir / LABEL_FILE.format(name)
+        """The first of the known names that exists (else the current name, for the message)."""
+        folder = self.root / self.options.labels_dir
+        candidates = [folder / pattern.format(name) for pattern in LABEL_FILES]
+        return next((p for p in candidates if p.is_file()), candidates[0])
 
     def _read_json(self, name: str) -> Any:
         path = self._label_path(name)
         try:
             return json.loads(path.read_text())
         except FileNotFoundError:
-            raise SourceError("label file missing (set `labels_dir` if it lives elsewhere)", path=str(path)) from None
+            names = " or ".join(pattern.format(name) for pattern in LABEL_FILES)
+            raise SourceError(
+                f"label file missing: neither {names} in {path.parent} (set `labels_dir` if it lives elsewhere)",
+                path=str(path),
+            ) from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise SourceError(f"not a readable JSON label file: {exc}", path=str(path)) from None
+
+    def _test_answers(self) -> tuple[Path, dict[str, str]] | None:
+        """``test-answers.csv``: ``<id>;<template without brackets>`` per line, if present."""
+        folder = self.root / self.options.labels_dir
+        path = next((folder / n for n in TEST_ANSWERS if (folder / n).is_file()), None)
+        if path is None:
+            return None
+        answers = {}
+        try:
+            lines = path.read_text().splitlines()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SourceError(f"not a readable test answers file: {exc}", path=str(path)) from None
+        for n, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            vid, sep, template = line.partition(";")
+            if not sep or not vid.strip().isdigit() or not template.strip():
+                raise SourceError(f"line {n} is not `<id>;<template>`: {line!r}", path=str(path))
+            answers[vid.strip()] = template.strip()
+        return path, answers
 
     def _load(self) -> tuple[dict[str, dict], dict[str, str]]:
         """Entries of the split by id, and template -> index; read once per source instance."""
@@ -117,8 +158,23 @@ class SSv2Source(Source):
                 if self.options.split != "test" and not {"label", "template"} <= entry.keys():
                     raise SourceError(f"entry {n} (id {entry['id']}) lacks `label` or `template`", path=path)
                 by_id[str(entry["id"])] = entry
+            if self.options.split == "test":
+                self._answered = self._add_test_answers(by_id, labels)
             self._entries, self._label_index = by_id, labels
         return self._entries, self._label_index
+
+    def _add_test_answers(self, by_id: dict[str, dict], labels: dict[str, str]) -> bool:
+        found = self._test_answers()
+        if found is None:
+            return False
+        path, answers = found
+        unknown = sorted({t for t in answers.values() if template_key(t) not in labels})
+        if unknown:
+            raise SourceError(f"test answers that are not labels.json templates: {unknown[:3]}", path=str(path))
+        for vid, entry in by_id.items():
+            if vid in answers and "template" not in entry:
+                by_id[vid] = {**entry, "template": answers[vid], "label": answers[vid], "label_source": path.name}
+        return True
 
     def _video_dir(self) -> Path:
         videos = self.root / self.options.videos_dir
@@ -136,8 +192,10 @@ class SSv2Source(Source):
             return
         allowed = None
         if self.options.templates is not None:
-            if self.options.split == "test":
-                raise ConfigError("ssv2 `templates` cannot filter split `test`: its label file has no templates")
+            if self.options.split == "test" and not self._answered:
+                raise ConfigError(
+                    "ssv2 `templates` cannot filter split `test` without test-answers.csv: test.json has no templates"
+                )
             allowed = {template_key(t) for t in self.options.templates}
             unknown = sorted(allowed - set(label_index))
             if unknown:
@@ -147,7 +205,7 @@ class SSv2Source(Source):
         videos = self._video_dir()
         n = 0
         for vid in sorted(entries, key=lambda s: (len(s), s)):  # numeric order for numeric ids
-            if allowed is not None and template_key(entries[vid]["template"]) not in allowed:
+            if allowed is not None and template_key(entries[vid].get("template") or "") not in allowed:
                 continue
             if self.options.max_episodes and n >= self.options.max_episodes:
                 break
@@ -167,6 +225,8 @@ class SSv2Source(Source):
             "label_index": int(index) if index is not None else None,
             "placeholders": list(entry.get("placeholders", [])),
         }
+        if "label_source" in entry:
+            extra["label_source"] = entry["label_source"]
         return video_episode(
             ref.path, id=ref.key, source=self.label, embodiment=self.options.embodiment,
             language=entry.get("label"), extra=extra,
