@@ -62,6 +62,39 @@ def test_action_segments(dataset):
     assert val.key == "subject1/h1/2/cam4/action4"
 
 
+def test_six_column_test_segments(tmp_path, dataset):
+    root, info = dataset
+    assert (root / "label_split/action_test.txt").read_text().split("\n")[0].split() == [
+        "id", "path", "start_act", "end_act", "start_frame", "end_frame"]
+    src = source(root, segments="test")
+    (ref,) = list(src.list_episodes())
+    assert ref.key == "subject1/h1/2/cam4/action5"
+    ep = src.open_episode(ref)
+    assert ep.language is None and ep.extra["action_label"] is None
+    assert list(ep.source_indices) == [0, 1, 2] and [read_index(f) for f in ep.iter_frames()] == [0, 1, 2]
+    # the split files may sit in action_labels/ as well
+    moved = tmp_path / "moved"
+    shutil.copytree(root, moved)
+    (moved / "label_split").rename(moved / "action_labels")
+    assert [r.key for r in source(moved, segments="test").list_episodes()] == [ref.key]
+
+
+def test_subject_archive_layouts(tmp_path, dataset):
+    root, _ = dataset
+    want = ["subject1/h1/0/cam4", "subject1/h1/2/cam4"]
+    # unpacked without a subject folder above: the root is subject1/
+    assert [r.key for r in source(root / "subject1").list_episodes()] == want
+    # unpacked into a folder already named subject1: subject1/subject1/h1/...
+    nested = tmp_path / "nested"
+    shutil.copytree(root / "subject1", nested / "subject1" / "subject1")
+    assert [r.key for r in source(nested).list_episodes()] == want
+    # scenes straight under an unnamed folder: no subject to name them by
+    bare = tmp_path / "bare"
+    shutil.copytree(root / "subject1", bare)
+    (skipped,) = list(source(bare).list_episodes())
+    assert isinstance(skipped, Skipped) and "subject<N>/" in skipped.reason and skipped.path == str(bare)
+
+
 def test_ego_folder_names_are_read(tmp_path, dataset):
     root, info = dataset
     ego = tmp_path / "ego"

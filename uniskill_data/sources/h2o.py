@@ -3,14 +3,20 @@
 Layout::
 
     <root>/subject<N>/<scene: h1 h2 k1 k2 o1 o2>/<seq>/cam<0..4>/rgb/000000.png   (1280x720 PNG)
-    <root>/label_split/action_{train,val,test}.txt    (or directly in <root>)
+    <root>/label_split/action_{train,val,test}.txt    (or action_labels/, or directly in <root>)
 
 ``subject<N>_ego`` folder names (as some archives unpack) are read too and named ``subject<N>``.
+A subject archive unpacks with or without its ``subject<N>/`` folder, so ``<root>`` may also be
+one ``subject<N>`` folder holding the scenes, or ``subject<N>/subject<N>/``; scene folders directly
+under a root that is not named ``subject<N>`` cannot be attributed to a subject, and the listing
+says which folder to point at.
 One episode per (sequence, camera) by default, id ``subject1/h1/0/cam4``; ``cam4`` is the
 egocentric head camera and the default. With ``segments: train|val|test`` the episodes are the
 action segments of that split file instead (header ``id path action_label start_act end_act
 start_frame end_frame``; ``start_act..end_act`` is an inclusive frame range), id
-``subject1/h1/0/cam4/action<id>``, language = the action's name ("grab book").
+``subject1/h1/0/cam4/action<id>``, language = the action's name ("grab book"). The released
+``action_test.txt`` withholds the label: six columns ``id path start_act end_act start_frame
+end_frame``, read with no language (``extra.action_label`` None).
 
 H2O stores no per-frame time: frames were captured at 30 fps, so timestamps are
 ``(frame index - first frame) / 30``; ``source_indices`` are the frame numbers in the sequence.
@@ -37,6 +43,8 @@ FPS = 30.0
 CAMERAS = ("cam0", "cam1", "cam2", "cam3", "cam4")
 SCENES = ("h1", "h2", "k1", "k2", "o1", "o2")
 SEGMENT_HEADER = "id path action_label start_act end_act start_frame end_frame".split()
+TEST_HEADER = [c for c in SEGMENT_HEADER if c != "action_label"]  # action_test.txt: labels withheld
+LABEL_DIRS = ("action_labels",)  # where the release keeps the split files besides `labels_dir`
 FRAME_NAME = re.compile(r"^(\d{6})\.png$")
 SUBJECT_NAME = re.compile(r"^subject(\d+)(_ego)?$")
 # H2O's 36 action classes (label 0 is background), as in the dataset's action_labels.
@@ -75,10 +83,26 @@ class H2OSource(Source):
     def cameras(self) -> list[str]:
         return self.options.cameras or ["cam4"]
 
+    def _subjects(self) -> list[Path]:
+        """The subject folders, whichever way the archives unpacked (see the module docstring)."""
+        subjects = [p for p in self.root.iterdir() if p.is_dir() and SUBJECT_NAME.match(p.name)]
+        if subjects:
+            nested = [p / p.name for p in subjects if (p / p.name).is_dir()]  # subject1/subject1/h1
+            return nested if len(nested) == len(subjects) and not any(
+                (p / sc).is_dir() for p in subjects for sc in SCENES) else subjects
+        if any((self.root / sc).is_dir() for sc in SCENES):
+            if SUBJECT_NAME.match(self.root.name):
+                return [self.root]  # the root is one subject folder
+            raise SourceError(
+                "scene folders (h1, k1, ...) lie directly under the root, so their subject is unknown: unpack each "
+                "subject archive into its own subject<N>/ folder and point `path` at the folder holding them",
+                path=str(self.root),
+            )
+        return []
+
     def _sequences(self) -> Iterator[tuple[str, Path]]:
         """(``subjectN/scene/seq``, directory) for every sequence, in numeric order."""
-        subjects = [p for p in self.root.iterdir() if p.is_dir() and SUBJECT_NAME.match(p.name)]
-        for subject in sorted(subjects, key=lambda p: _num(p.name)):
+        for subject in sorted(self._subjects(), key=lambda p: _num(p.name)):
             name = f"subject{SUBJECT_NAME.match(subject.name).group(1)}"
             for scene in sorted(p for p in subject.iterdir() if p.is_dir() and p.name in SCENES):
                 for seq in sorted((p for p in scene.iterdir() if p.is_dir()), key=lambda p: _num(p.name)):
@@ -86,8 +110,8 @@ class H2OSource(Source):
 
     def _segment_file(self) -> Path:
         name = f"action_{self.options.segments}.txt"
-        inside = self.root / self.options.labels_dir / name
-        return inside if inside.exists() or not (self.root / name).exists() else self.root / name
+        candidates = [self.root / d / name for d in (self.options.labels_dir, *LABEL_DIRS)] + [self.root / name]
+        return next((p for p in candidates if p.exists()), candidates[0])
 
     def __init__(self, options: H2OOptions, source_index: int = 0):
         super().__init__(options, source_index)
@@ -105,21 +129,26 @@ class H2OSource(Source):
             lines = path.read_text().splitlines()
         except FileNotFoundError:
             raise SourceError("action split file missing (set `labels_dir`)", path=str(path)) from None
-        if not lines or lines[0].split() != SEGMENT_HEADER:
-            raise SourceError(f"expected the header `{' '.join(SEGMENT_HEADER)}`", path=str(path))
+        header = lines[0].split() if lines else []
+        if header not in (SEGMENT_HEADER, TEST_HEADER):
+            raise SourceError(
+                f"expected the header `{' '.join(SEGMENT_HEADER)}` (or, for test, `{' '.join(TEST_HEADER)}`)",
+                path=str(path),
+            )
         rows = []
         for n, line in enumerate(lines[1:], start=2):
             if not line.strip():
                 continue
             parts = line.split()
             try:
-                if len(parts) != 7:
+                if len(parts) != len(header):
                     raise ValueError
-                seg_id, rel, label, start, end, _, _ = parts
-                rows.append({"id": int(seg_id), "path": rel.strip("/"), "label": int(label),
-                             "start": int(start), "end": int(end)})
+                row = dict(zip(header, parts))
+                rows.append({"id": int(row["id"]), "path": row["path"].strip("/"),
+                             "label": int(row["action_label"]) if "action_label" in row else None,
+                             "start": int(row["start_act"]), "end": int(row["end_act"])})
             except ValueError:
-                raise SourceError(f"line {n} is not `{' '.join(SEGMENT_HEADER)}`: {line!r}", path=str(path)) from None
+                raise SourceError(f"line {n} is not `{' '.join(header)}`: {line!r}", path=str(path)) from None
         return rows
 
     def list_episodes(self) -> Iterator[EpisodeRef | Skipped]:
@@ -128,8 +157,13 @@ class H2OSource(Source):
             return
         n = 0
         limit = self.options.max_episodes
+        try:
+            sequences = list(self._sequences())
+        except SourceError as exc:
+            yield Skipped(exc.path or str(self.root), exc.reason)
+            return
         if self.options.segments is None:
-            for rel, seq in self._sequences():
+            for rel, seq in sequences:
                 for cam in self.cameras:
                     rgb = seq / cam / "rgb"
                     if not rgb.is_dir():
@@ -145,7 +179,7 @@ class H2OSource(Source):
         except SourceError as exc:
             yield Skipped(exc.path or str(self.root), exc.reason)
             return
-        local = {rel: seq for rel, seq in self._sequences()}
+        local = dict(sequences)
         for row in sorted(rows, key=lambda r: r["id"]):
             for cam in self.cameras:
                 key = f"{row['path']}/{cam}/action{row['id']}"
@@ -186,7 +220,7 @@ class H2OSource(Source):
                                   path=str(self._segment_file()), episode=ref.key)
             indices = np.arange(row["start"], row["end"] + 1)
             rel = row["path"]
-            language = ACTION_NAMES.get(row["label"])
+            language = ACTION_NAMES.get(row["label"]) if row["label"] is not None else None
             extra = {"action_id": row["id"], "action_label": row["label"], "action_name": language,
                      "start_act": row["start"], "end_act": row["end"]}
         missing = sorted(set(indices.tolist()) - set(present))
