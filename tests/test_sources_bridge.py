@@ -45,20 +45,28 @@ def test_trajectories_frames_timestamps_actions_state_language(dataset):
         assert ep.actions.shape == (ep.num_frames, 7)
         np.testing.assert_allclose(ep.actions[:-1], want["actions"])
         assert np.isnan(ep.actions[-1]).all()
-        np.testing.assert_array_equal(ep.state, want["state"])
+        np.testing.assert_array_equal(ep.state, want["state"])  # full_state when present (the converter's)
+        assert ep.extra["state_key"] == want["state_key"]
+        assert ep.extra["latency_shift"] == want["latency_shift"]
+        assert ep.extra.get("notices", []) == (["latency_shift"] if want["latency_shift"] else [])
         frames = list(ep.iter_frames())
         assert [read_index(f) for f in frames] == list(range(ep.num_frames))
         assert {marker_corner(f) for f in frames} == {"top-left"}
         assert frames[0].shape == (want["height"], want["width"], 3)
     assert src.open_episode(refs[2]).language is None  # traj10 has no lang.txt
+    early = src.open_episode(refs[3])  # 2021-06-28: before the latency fix, 5-D state, no full_state
+    assert early.extra["latency_shift"] == 1 and early.state.shape == (early.num_frames, 5)
+    assert early.extra["state_key"] == "state"
+    assert early.language == fixture.EARLY_TASK and early.extra["language_lines"] == [fixture.EARLY_TASK]
 
 
 def test_other_cameras_and_state_key(dataset):
     root, _ = dataset
-    src = source(root, cameras=["images1"], state_key="full_state")
+    src = source(root, cameras=["images1"], state_key="state")
     ref = next(iter(src.list_episodes()))
     ep = src.open_episode(ref)
-    assert ep.id.endswith("traj0/images1") and ep.camera == "images1" and ep.extra["state_key"] == "full_state"
+    assert ep.id.endswith("traj0/images1") and ep.camera == "images1" and ep.extra["state_key"] == "state"
+    assert ep.state.shape == (ep.num_frames, 7)
     assert source(root, state_key=None).open_episode(ref).state is None
     # Root may also be a single trajectory folder.
     traj = Path(ref.path)
@@ -129,7 +137,7 @@ def test_safe_pickle_admits_plain_data(tmp_path):
         ("truncated_pickle", "unreadable pickle"),
         ("few_actions", "4 actions for 6 frames"),
         ("short_time_stamp", "time_stamp has 3 entries"),
-        ("short_state", "state has 2 rows"),
+        ("short_state", "full_state has 2 rows"),
         ("frame_gap", "im_2.jpg missing"),
         ("bad_jpeg", "not a decodable image"),
         ("no_camera", "camera folder images5/ missing"),
@@ -153,7 +161,7 @@ def test_bad_inputs_name_file_and_episode(tmp_path, dataset, damage, problem):
     elif damage == "short_time_stamp":
         (traj / "obs_dict.pkl").write_bytes(fixture.numpy1_pickle({**obs, "time_stamp": obs["time_stamp"][:3]}))
     elif damage == "short_state":
-        (traj / "obs_dict.pkl").write_bytes(fixture.numpy1_pickle({**obs, "state": obs["state"][:2]}))
+        (traj / "obs_dict.pkl").write_bytes(fixture.numpy1_pickle({**obs, "full_state": obs["full_state"][:2]}))
     elif damage == "frame_gap":
         (traj / "images0" / "im_2.jpg").unlink()
     elif damage == "bad_jpeg":

@@ -9,6 +9,12 @@ Layout (the collection folders above ``raw/`` vary; any depth is searched)::
         agent_data.pkl     collection bookkeeping (not read)
         lang.txt           language instruction on the first line(s), then `confidence: ...`
 
+``<YYYY-MM-DD_HH-MM-SS>`` is the collection date: data collected before 2021-07-23 has a one-step
+camera latency, which the official converter (``bridgedata_raw_to_numpy.py``, ``process_dc``)
+corrects by dropping the first observation and the last action. Frames here are kept as recorded
+and marked: ``extra.latency_shift`` is 1 for such data, 0 after it, None when the folder above
+``raw/`` is not dated; ``extra.notices`` gets ``"latency_shift"`` so the build counts them.
+
 One episode per (trajectory, camera), id ``<path of traj<n> relative to root>/<camera>``; default
 camera ``images0``. The pickles come from the internet, so they are loaded with
 ``uniskill_data.safe_pickle`` (plain data only; a pickle naming any other global is refused and
@@ -20,7 +26,10 @@ has one strictly increasing entry per image; otherwise frame index / 5 Hz
 
 Actions: action t is the command sent after image t, so there are T-1 of them; the last frame
 gets a row of NaN (no action was taken after it) rather than a repeated or invented command.
-State: ``obs_dict[state_key]`` (default ``state``; ``full_state`` is the other common choice).
+State: ``obs_dict[state_key]``. The default ``auto`` reads ``full_state`` when present, as the
+official converter does (``process_state``), else the older 5-D ``state``; ``extra.state_key``
+says which was used. Language: the first line of ``lang.txt``; every line containing a
+``confidence:`` annotation is dropped, wherever in the line it stands.
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ from __future__ import annotations
 import os
 import re
 from collections.abc import Iterator
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -44,13 +54,19 @@ CAMERA = re.compile(r"^images\d+$")
 GROUP = re.compile(r"^traj_group\d+$")
 TRAJ = re.compile(r"^traj\d+$")
 IMAGE = re.compile(r"^im_(\d+)\.jpg$")
+CONFIDENCE = re.compile(r"confidence\s*:", re.IGNORECASE)
+LATENCY_FIXED = datetime(2021, 7, 23)  # bridgedata_raw_to_numpy.py: "Data collected prior to 7-23 has a delay of 1"
+STATE_KEYS_AUTO = ("full_state", "state")
 
 
 class BridgeOptions(SourceOptions):
     kind: str = "bridge"
     camera_pattern = r"images\d+"
     camera_help = "images0, images1, ..."
-    state_key: str | None = Field(default="state", description="obs_dict.pkl key for Episode.state (None: no state).")
+    state_key: str | None = Field(
+        default="auto",
+        description="obs_dict.pkl key for Episode.state; auto = full_state if present, else state; None = no state.",
+    )
 
 
 def _natural(rel: str) -> list:
@@ -125,12 +141,16 @@ class BridgeSource(Source):
             if np.all(np.diff(ts) > 0):
                 timestamps, ts_source = ts - ts[0], "obs_dict.time_stamp"
         state = None
-        if self.options.state_key is not None and self.options.state_key in obs:
-            state = np.asarray(obs[self.options.state_key], dtype=np.float64)
+        state_key = self.options.state_key
+        if state_key == "auto":
+            state_key = next((k for k in STATE_KEYS_AUTO if k in obs), None)
+        if state_key is not None and state_key in obs:
+            state = np.asarray(obs[state_key], dtype=np.float64)
             state = state.reshape(len(state), -1)
             if len(state) != steps:
-                raise SourceError(f"{self.options.state_key} has {len(state)} rows but {camera}/ has {steps} frames",
+                raise SourceError(f"{state_key} has {len(state)} rows but {camera}/ has {steps} frames",
                                   path=str(obs_path), episode=ref.key)
+        latency_shift = _latency_shift(traj)
 
         actions = _actions(traj / "policy_out.pkl", steps, ref.key)
         language, lang_lines = _language(traj / "lang.txt")
@@ -149,9 +169,20 @@ class BridgeSource(Source):
             actions=actions,
             state=state,
             extra={"timestamp_source": ts_source, "language_lines": lang_lines,
-                   "state_key": self.options.state_key if state is not None else None,
-                   "last_action": "nan"},
+                   "state_key": state_key if state is not None else None,
+                   "last_action": "nan", "latency_shift": latency_shift,
+                   **({"notices": ["latency_shift"]} if latency_shift else {})},
         )
+
+
+def _latency_shift(traj: Path) -> int | None:
+    """1 if the dated collection folder above ``raw/`` is before 2021-07-23, 0 after, None if undated."""
+    dated = traj.parent.parent.parent  # <date>/raw/traj_group<k>/traj<n>
+    try:
+        when = datetime.strptime(dated.name, "%Y-%m-%d_%H-%M-%S")
+    except ValueError:
+        return None
+    return int(when < LATENCY_FIXED)
 
 
 def _actions(path: Path, steps: int, episode: str) -> np.ndarray:
@@ -181,7 +212,7 @@ def _language(path: Path) -> tuple[str | None, list[str]]:
         lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines()]
     except FileNotFoundError:
         return None, []
-    lines = [ln for ln in lines if ln and not ln.startswith("confidence")]
+    lines = [ln for ln in lines if ln and not CONFIDENCE.search(ln)]
     return (lines[0] if lines else None), lines
 
 
