@@ -8,7 +8,7 @@ sources:
     path: /data/bridge_data_v2/raw  # edit: any folder above the raw/traj_group*/ folders
     embodiment: widowx
     cameras: [images0]              # images0 (default), images1, images2, ...
-    state_key: state                # obs_dict.pkl key for the state (full_state is the other choice)
+    state_key: auto                 # full_state when present (as the official converter), else state
 
 pairs:
   k_seconds: [1.0, 2.0]             # 5-10 steps at 5 Hz
