@@ -194,6 +194,9 @@ def test_reads_what_lerobot_itself_writes(tmp_path):
     with av.open(str(video)) as container:  # both episodes back to back in one AV1 file
         assert container.streams.video[0].codec_context.name in ("libdav1d", "libaom-av1", "av1")
 
+    from uniskill_data.sources.lerobot import _load_v3_lerobot, _load_v3_parquet
+
+    assert _load_v3_parquet(tmp_path / "ds", info) == _load_v3_lerobot(tmp_path / "ds", info)
     src = LeRobotSource(LeRobotOptions(path=str(tmp_path / "ds"), embodiment="so100"))
     eps = [src.open_episode(r) for r in _split(src)[0]]
     assert [e.id for e in eps] == ["episode_000000/observation.images.top", "episode_000001/observation.images.top"]
@@ -206,7 +209,7 @@ def test_reads_what_lerobot_itself_writes(tmp_path):
     np.testing.assert_array_equal(eps[1].actions, [[i, 1] for i in range(5)])
 
 
-def test_v30_metadata_is_loaded_by_lerobot(v30, monkeypatch):
+def test_v30_metadata_is_loaded_by_lerobot_on_request(v30, monkeypatch):
     from collections import OrderedDict
 
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
@@ -222,14 +225,15 @@ def test_v30_metadata_is_loaded_by_lerobot(v30, monkeypatch):
         loaded.append(self)
 
     monkeypatch.setattr(LeRobotDatasetMetadata, "__init__", spy)
-    refs, _ = _split(_source(v30))
+    assert len(_split(_source(v30))[0]) == 6 and not loaded  # the default reads the parquet itself
+    refs, _ = _split(_source(v30, metadata="lerobot"))
     assert len(refs) == 6 and len(loaded) == 1 and isinstance(loaded[0], LeRobotDatasetMetadata)
     assert loaded[0].root == Path(v30["options"]["path"]) and loaded[0].total_episodes == 3
-    _split(_source(v30))  # a second source on the same, unchanged dataset reuses the loaded metadata
+    _split(_source(v30, metadata="lerobot"))  # a second source on the same, unchanged dataset reuses it
     assert len(loaded) == 1
     meta = Path(v30["options"]["path"]) / "meta/info.json"
     os.utime(meta, ns=(meta.stat().st_atime_ns, meta.stat().st_mtime_ns + 1))  # touched: loaded again
-    _split(_source(v30))
+    _split(_source(v30, metadata="lerobot"))
     assert len(loaded) == 2
 
 
@@ -245,11 +249,13 @@ def test_v30_missing_metadata_is_reported_never_downloaded(tmp_path, monkeypatch
     monkeypatch.setattr(lerobot_meta, "snapshot_download", no_network)
     info = fx.write_fixture(tmp_path / "ds", frames=4, episodes=1)
     (tmp_path / "ds/meta/tasks.parquet").unlink()
-    refs, skipped = _split(_source(info))
+    refs, skipped = _split(_source(info, metadata="lerobot"))
     assert not refs and skipped[0].path.endswith("meta/tasks.parquet") and "not found" in skipped[0].reason
     for f in (tmp_path / "ds/meta/episodes").rglob("*.parquet"):
         f.unlink()
-    refs, skipped = _split(_source(info))
+    refs, skipped = _split(_source(info, metadata="lerobot"))
+    assert not refs and "no episode metadata" in skipped[0].reason
+    refs, skipped = _split(_source(info))  # the parquet reader says the same
     assert not refs and "no episode metadata" in skipped[0].reason
     # lerobot's own fallback for a file it finds missing is disabled, whatever HF_HUB_OFFLINE says
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
@@ -304,3 +310,49 @@ def test_v30_late_start_matches_lerobots_own_decode(tmp_path, monkeypatch):
             assert read_index(frame) == read_index(theirs) == k, f"{ep.id} frame {i}"
             np.testing.assert_array_equal(frame, theirs)
             k += 1
+
+
+def test_v30_parquet_metadata_agrees_with_lerobots_loader(tmp_path, v30):
+    """The direct read (info.json + meta/episodes parquet) against LeRobotDatasetMetadata, on our
+    fixture and on a late-start file (test_reads_what_lerobot_itself_writes checks lerobot's own)."""
+    from uniskill_data.sources.lerobot import _load_v3_lerobot, _load_v3_parquet, _read_json
+
+    late = fx.write_fixture(tmp_path / "late", frames=3, episodes=4, start_frames=2)
+    for info in (v30, late):
+        root = Path(info["options"]["path"])
+        meta = _read_json(root / "meta/info.json")
+        direct, api = _load_v3_parquet(root, meta), _load_v3_lerobot(root, meta)
+        assert direct == api and len(direct.episodes) == int(meta["total_episodes"])
+
+
+@pytest.mark.timeout(120)
+def test_listing_never_imports_lerobot(v30):
+    """Listing (what a no-op rebuild does) in a fresh process: lerobot, torch and pandas stay out."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from uniskill_data.sources.lerobot import LeRobotSource, LeRobotOptions\n"
+        f"src = LeRobotSource(LeRobotOptions(path={v30['options']['path']!r}, embodiment='so100'))\n"
+        "refs = list(src.list_episodes())\n"
+        "assert len(refs) == 6, refs\n"
+        "heavy = [m for m in ('lerobot', 'torch', 'pandas', 'datasets') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root, timeout=100)
+
+
+def test_video_path_template_mismatch_is_reported_with_the_sibling(tmp_path):
+    info = fx.write_fixture(tmp_path / "ds", frames=3, episodes=2)
+    (tmp_path / "ds/videos").rename(tmp_path / "ds/video")  # files under video/, info.json says videos/
+    refs, skipped = _split(_source(info))
+    assert not refs and len(skipped) == 4 and all("video file missing" in s.reason for s in skipped)
+    reason = skipped[0].reason
+    assert "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4" in reason
+    assert "sibling folder video/ has video/observation.images.top/chunk-000/file-000.mp4" in reason
+    (tmp_path / "ds/video").rename(tmp_path / "ds/elsewhere_not_matching")
+    (tmp_path / "ds/elsewhere_not_matching/observation.images.top").rename(tmp_path / "ds/elsewhere_not_matching/x")
+    _, skipped = _split(_source(info, cameras=["top"]))
+    assert "sibling" not in skipped[0].reason and "info.json video_path is" in skipped[0].reason

@@ -11,12 +11,21 @@ Layouts, as lerobot 0.6.1 writes (v3.0) and as the hub still holds (v2.1)::
           videos/chunk-000/<video_key>/episode_000029.mp4
 
 v3.0 metadata (info, features, fps, tasks, each episode's data/video file indices and video span)
-is loaded by lerobot's own ``LeRobotDatasetMetadata`` from the local root, never from the hub: the
-files lerobot would otherwise download when missing are checked first (a missing one is reported
-as ``Skipped`` naming it), ``HF_HUB_OFFLINE=1`` is set before lerobot is imported, and the
-download hook is disabled. lerobot is imported only when a v3.0 dataset is read (it pulls in
-torch, torchvision and ``datasets``: seconds), so other sources never pay for it. lerobot 0.6.1
-refuses v2.x, so v2.0/v2.1 metadata (``info.json`` and the jsonl files) is read directly.
+is read directly by default (``metadata: parquet``): ``meta/info.json`` with ``json`` and
+``meta/episodes/chunk-*/file-*.parquet`` with pyarrow, the same files and columns lerobot's
+``LeRobotDatasetMetadata`` loads (a test checks both give the same answer). Importing lerobot
+costs about 16 s here (torch, torchvision, ``datasets``), which made listing a 2-episode dataset
+and every no-op rebuild take that long; the direct read takes milliseconds and never imports it.
+``metadata: lerobot`` goes through lerobot's own loader instead, from the local root, never from
+the hub: the files lerobot would otherwise download when missing are checked first (a missing
+one is reported as ``Skipped`` naming it), ``HF_HUB_OFFLINE=1`` is set before lerobot is imported
+(lazily, once per process), and the download hook is disabled. lerobot 0.6.1 refuses v2.x, so
+v2.0/v2.1 metadata (``info.json`` and the jsonl files) is always read directly.
+
+Path templates: some published v3 datasets keep their videos under ``video/`` while
+``info.json``'s ``video_path`` says ``videos/``. A file missing where the template puts it is
+reported as skipped with the template used, and, when a sibling folder holds the same relative
+path, which folder that is; the reader never switches folders on its own.
 
 Either way each episode's rows come from its data parquet (pyarrow, predicate push-down on
 ``episode_index``, as lerobot itself reads them), and its frames are decoded by PyAV in one
@@ -35,13 +44,15 @@ Language is the episode's task(s); ``observation.state`` and ``action`` become s
 from __future__ import annotations
 
 import json
+import logging
 import os
+import time
 from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -53,6 +64,7 @@ from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOption
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
+log = logging.getLogger(__name__)
 
 
 class LeRobotOptions(SourceOptions):
@@ -60,6 +72,11 @@ class LeRobotOptions(SourceOptions):
     episodes: list[int] | None = Field(default=None, description="Episode indices to read; None = all.")
     tolerance_s: float = Field(
         default=1e-4, gt=0, description="Allowed gap between a video frame's time and the parquet timestamp."
+    )
+    metadata: Literal["parquet", "lerobot"] = Field(
+        default="parquet",
+        description="v3.0 metadata reader: parquet (info.json + meta/episodes parquet, no lerobot import) "
+        "or lerobot (LeRobotDatasetMetadata).",
     )
 
 
@@ -79,6 +96,8 @@ class _Dataset:
     robot_type: str | None
     video_keys: tuple[str, ...]
     episodes: tuple[_EpisodeMeta, ...]
+    video_path: str | None = None  # info.json's templates, quoted when a file is not where they say
+    data_path: str | None = None
 
 
 def _read_json(path: Path) -> Any:
@@ -145,10 +164,74 @@ def _check_v3_files(root: Path, info: dict) -> None:
         raise SourceError("file not found", path=str(meta / "tasks.parquet"))
 
 
-def _load_v3(root: Path, info: dict) -> _Dataset:
+def _v3_needed_columns(video_keys: tuple[str, ...]) -> tuple[str, ...]:
+    return ("episode_index", "length", "data/chunk_index", "data/file_index") + tuple(
+        f"videos/{k}/{c}" for k in video_keys for c in ("chunk_index", "file_index", "from_timestamp", "to_timestamp")
+    )
+
+
+def _v3_episodes(root: Path, rows: list[dict], video_keys, data_path: str, video_path: str | None) -> tuple:
+    """``_EpisodeMeta`` per row of the episodes table, sorted by episode index."""
+    episodes = []
+    for row in rows:
+        data = data_path.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
+        videos = {}
+        for k in video_keys:
+            rel = video_path.format(
+                video_key=k, chunk_index=row[f"videos/{k}/chunk_index"], file_index=row[f"videos/{k}/file_index"]
+            )
+            videos[k] = (root / rel, float(row[f"videos/{k}/from_timestamp"]), float(row[f"videos/{k}/to_timestamp"]))
+        episodes.append(
+            _EpisodeMeta(int(row["episode_index"]), int(row["length"]), tuple(row.get("tasks") or ()), root / data, videos)
+        )
+    return tuple(sorted(episodes, key=lambda e: e.index))
+
+
+def _load_v3_parquet(root: Path, info: dict) -> _Dataset:
+    """v3.x from the files themselves: ``info.json`` (already read) and the episodes parquet files,
+    the same sources ``LeRobotDatasetMetadata`` reads (``info.json``; ``meta/episodes/*/*.parquet``
+    through ``datasets``), without importing lerobot."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    _check_v3_files(root, info)
+    info_path = root / "meta" / "info.json"
+    video_keys = tuple(k for k, ft in info["features"].items() if ft.get("dtype") == "video")
+    video_path = info.get("video_path")
+    if video_keys and not video_path:
+        raise SourceError("features list video keys but info.json has no video_path", path=str(info_path))
+    dataset = _Dataset(str(info["codebase_version"]), float(info["fps"]), info.get("robot_type"), video_keys, (),
+                       video_path, info["data_path"])
+    files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
+    if not files:
+        return dataset
+    needed = _v3_needed_columns(video_keys)
+    tables = []
+    for path in files:
+        try:
+            # ParquetFile, not pq.read_table: read_table goes through pyarrow.dataset, which imports
+            # pandas (seconds), for a file this small.
+            with pq.ParquetFile(path) as f:
+                names = f.schema_arrow.names
+                _require(dict.fromkeys(names), needed, path)
+                tables.append(f.read(columns=[*needed, "tasks"] if "tasks" in names else list(needed)))
+        except SourceError:
+            raise
+        except Exception as exc:  # truncated or foreign parquet
+            raise SourceError(f"unreadable episodes parquet: {exc}", path=str(path)) from None
+    try:
+        rows = pa.concat_tables(tables, promote_options="default").to_pylist()
+    except Exception as exc:
+        raise SourceError(f"episode metadata files disagree on their columns: {exc}", path=str(root / "meta/episodes")) from None
+    return replace(dataset, episodes=_v3_episodes(root, rows, video_keys, info["data_path"], video_path))
+
+
+def _load_v3_lerobot(root: Path, info: dict) -> _Dataset:
     """Everything from lerobot's ``LeRobotDatasetMetadata``; ``info`` (read directly, for the
     version) only decides which files must exist first."""
     _check_v3_files(root, info)
+    t0 = time.perf_counter()
+    log.info("lerobot: importing lerobot to read %s (metadata: lerobot; takes seconds on first use)", root)
     cls = _metadata_class()
     try:
         meta = cls(repo_id=f"local/{root.name}", root=root, revision=LOCAL_REVISION)
@@ -160,31 +243,20 @@ def _load_v3(root: Path, info: dict) -> _Dataset:
         ) from None
     except Exception as exc:  # lerobot, datasets and pyarrow raise many types for bad metadata
         raise SourceError(f"lerobot could not load the metadata: {type(exc).__name__}: {exc}", path=str(root / "meta")) from None
+    log.info("lerobot: metadata of %s loaded in %.1f s", root, time.perf_counter() - t0)
     video_keys = tuple(meta.video_keys)
     if video_keys and not meta.video_path:
         raise SourceError("features list video keys but info.json has no video_path", path=str(root / "meta/info.json"))
-    dataset = _Dataset(str(meta.info.codebase_version), float(meta.fps), meta.robot_type, video_keys, ())
+    dataset = _Dataset(str(meta.info.codebase_version), float(meta.fps), meta.robot_type, video_keys, (),
+                       meta.video_path, meta.data_path)
     if meta.episodes is None:  # total_episodes == 0
         return dataset
     where = root / "meta" / "episodes"
-    needed = ("episode_index", "length", "data/chunk_index", "data/file_index") + tuple(
-        f"videos/{k}/{c}" for k in video_keys for c in ("chunk_index", "file_index", "from_timestamp", "to_timestamp")
-    )
+    needed = _v3_needed_columns(video_keys)
     _require(dict.fromkeys(meta.episodes.column_names), needed, where)
     columns = [*needed, "tasks"] if "tasks" in meta.episodes.column_names else list(needed)
-    episodes = []
-    for row in meta.episodes.select_columns(columns).to_list():
-        data = meta.data_path.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
-        videos = {}
-        for k in video_keys:
-            rel = meta.video_path.format(
-                video_key=k, chunk_index=row[f"videos/{k}/chunk_index"], file_index=row[f"videos/{k}/file_index"]
-            )
-            videos[k] = (root / rel, float(row[f"videos/{k}/from_timestamp"]), float(row[f"videos/{k}/to_timestamp"]))
-        episodes.append(
-            _EpisodeMeta(int(row["episode_index"]), int(row["length"]), tuple(row.get("tasks") or ()), root / data, videos)
-        )
-    return replace(dataset, episodes=tuple(sorted(episodes, key=lambda e: e.index)))
+    rows = meta.episodes.select_columns(columns).to_list()
+    return replace(dataset, episodes=_v3_episodes(root, rows, video_keys, meta.data_path, meta.video_path))
 
 
 def _load_v2(root: Path, info: dict) -> _Dataset:
@@ -212,16 +284,18 @@ def _load_v2(root: Path, info: dict) -> _Dataset:
         robot_type=info.get("robot_type"),
         video_keys=video_keys,
         episodes=tuple(sorted(episodes, key=lambda e: e.index)),
+        video_path=info.get("video_path"),
+        data_path=info["data_path"],
     )
 
 
-def _read_metadata(root: Path) -> _Dataset:
+def _read_metadata(root: Path, reader: str = "parquet") -> _Dataset:
     info_path = root / "meta" / "info.json"
     info = _read_json(info_path)
     _require(info, ("codebase_version", "fps", "features", "data_path"), info_path)
     version = str(info["codebase_version"])
     if version.startswith("v3."):
-        return _load_v3(root, info)
+        return _load_v3_lerobot(root, info) if reader == "lerobot" else _load_v3_parquet(root, info)
     if version in ("v2.0", "v2.1"):
         return _load_v2(root, info)
     raise SourceError(f"unsupported codebase_version {version!r} (reads v2.0, v2.1 and v3.x)", path=str(info_path))
@@ -240,15 +314,18 @@ def _metadata_signature(root: Path) -> tuple:
     return (str(root.resolve()), *((name, st.st_size, st.st_mtime_ns) for name, st in stats))
 
 
-def load_dataset(root: Path) -> _Dataset:
+def load_dataset(root: Path, reader: str = "parquet") -> _Dataset:
     """The dataset's metadata: version, fps, video keys and every episode's files.
 
-    ``info.json`` is read first, directly, for its codebase version: v3.x goes to lerobot's
-    loader, v2.x to the jsonl reader."""
-    key = _metadata_signature(root)
+    ``info.json`` is read first, directly, for its codebase version: v3.x goes to the parquet
+    reader (or lerobot's loader, ``reader="lerobot"``), v2.x to the jsonl reader."""
+    key = (reader, *_metadata_signature(root))
     dataset = _LOADED.pop(key, None)
     if dataset is None:
-        dataset = _read_metadata(root)
+        t0 = time.perf_counter()
+        dataset = _read_metadata(root, reader)
+        log.info("lerobot: %s: %s, %d episodes listed in the metadata (%.2f s)",
+                 root, dataset.version, len(dataset.episodes), time.perf_counter() - t0)
     _LOADED[key] = dataset
     while len(_LOADED) > _LOADED_MAX:
         _LOADED.popitem(last=False)
@@ -324,7 +401,7 @@ class LeRobotSource(Source):
 
     @cached_property
     def dataset(self) -> _Dataset:
-        return load_dataset(self.root)
+        return load_dataset(self.root, self.options.metadata)
 
     @cached_property
     def _by_index(self) -> dict[int, _EpisodeMeta]:
@@ -371,13 +448,16 @@ class LeRobotSource(Source):
             return
         wanted = set(self.options.episodes) if self.options.episodes is not None else None
         n = 0
+        hints: dict[str, str] = {}  # per template: where the files are instead (computed once)
         for ep in ds.episodes:
             if wanted is not None and ep.index not in wanted:
                 continue
             if not ep.data_file.is_file():
+                hint = self._template_hint(hints, "data_path", ds.data_path, ep.data_file)
                 yield Skipped(
                     str(ep.data_file),
-                    f"data parquet missing: the metadata lists {len(ds.episodes)} episodes, this one's file is not on disk",
+                    f"data parquet missing: the metadata lists {len(ds.episodes)} episodes, this one's file is not on "
+                    f"disk{hint}",
                     episode=f"episode_{ep.index:06d}",
                 )
                 continue
@@ -385,12 +465,31 @@ class LeRobotSource(Source):
                 eid = self.episode_id(ep.index, cam)
                 video = ep.videos[cam][0]
                 if not video.is_file():
-                    yield Skipped(str(video), "video file missing", episode=eid)
+                    hint = self._template_hint(hints, "video_path", ds.video_path, video)
+                    yield Skipped(str(video), f"video file missing{hint}", episode=eid)
                     continue
                 if self.options.max_episodes and n >= self.options.max_episodes:
                     return
                 yield self.ref(f"{ep.index}:{cam}", video)
                 n += 1
+
+    def _template_hint(self, hints: dict[str, str], name: str, template: str | None, missing: Path) -> str:
+        """Which info.json template put the file there, and a sibling folder that has it instead.
+        Said, never followed: a wrong template is the dataset's to fix."""
+        if name in hints:
+            return hints[name]
+        rel = missing.relative_to(self.root)
+        hint = f" (info.json {name} is {template!r})" if template else ""
+        if len(rel.parts) > 1:
+            top, rest = rel.parts[0], Path(*rel.parts[1:])
+            siblings = sorted(p.name for p in self.root.iterdir()
+                              if p.is_dir() and p.name != top and (p / rest).is_file())
+            if siblings:
+                hint = (f" (info.json {name} is {template!r}, which puts it under {top}/; the sibling folder "
+                        f"{siblings[0]}/ has {Path(siblings[0], rest).as_posix()}: fix {name} in meta/info.json "
+                        "or rename the folder)")
+        hints[name] = hint
+        return hint
 
     def open_episode(self, ref: EpisodeRef) -> Episode:
         index_str, cam = ref.key.split(":", 1)
