@@ -131,3 +131,31 @@ def test_truncated_and_foreign_files_are_skipped(tmp_path, dataset):
     assert listed[0].path.endswith("a_truncated_demo.hdf5")
     assert isinstance(listed[1], Skipped) and "no `data` group" in listed[1].reason
     assert [r.key for r in listed[2:]] == [f"c_good_demo.hdf5/demo_{d}/agentview" for d in (0, 2, 10)]
+
+
+def test_observation_action_pairing_is_kept(tmp_path):
+    """LIBERO's create_dataset.py stores, beside action_j, the observation env.step(action_j)
+    returned (and drops the first 5 steps): frame k shows the result of actions[k]. The reader
+    must keep that pairing: no shift, no dropped or padded row, state from the same obs."""
+    path = tmp_path / "paired_demo.hdf5"
+    fixture.write_task_file(path, "pick up the bowl", [0, 1], frames=7, size=128)
+    with h5py.File(path, "a") as f:
+        for demo in ("demo_0", "demo_1"):
+            g = f[f"data/{demo}"]
+            steps = g["actions"].shape[0]
+            # Tag row k of every per-step array with k; the frames already encode k in their pixels.
+            for key in ("actions", "obs/ee_states", "obs/gripper_states"):
+                arr = g[key][()]
+                arr[:, 0] = np.arange(steps)
+                g[key][...] = arr
+    src = source(path)
+    for ref in src.list_episodes():
+        ep = src.open_episode(ref)
+        frames = list(ep.iter_frames())
+        shown = [read_index(f) for f in frames]
+        assert shown == list(range(ep.num_frames))
+        assert ep.actions[:, 0].tolist() == shown  # action k beside the frame it produced
+        assert ep.state[:, 0].tolist() == shown  # ee_states of that same observation
+        assert ep.state[:, 6].tolist() == shown  # gripper_states, concatenated after ee_states (6)
+        assert not np.isnan(ep.actions).any()  # every frame has its action: none invented, none dropped
+        assert ep.extra["first_done"] == ep.num_frames - 1
