@@ -228,8 +228,11 @@ class DroidSource(Source):
         stereo = width > STEREO_ASPECT * height
         if stereo:
             extra_checks["stereo"] = "left"
-        received = self._frame_received(traj / "trajectory.h5", serial, n, ref.key)
-        check = _check_timestamps_json(mp4.with_name(f"{serial}_timestamps.json"), received, n, ref.key)
+        stamps_json = mp4.with_name(f"{serial}_timestamps.json")
+        check = None
+        if stamps_json.is_file():  # the HDF5 is opened again only for releases that have the json
+            received = self._frame_received(traj / "trajectory.h5", serial, n, ref.key)
+            check = _check_timestamps_json(stamps_json, received, n, ref.key)
         if check is not None:
             extra_checks["timestamps_json"] = check
             if check["disagree"]:
