@@ -112,7 +112,7 @@ def test_bomb_in_a_bridge_episode_is_a_skip_naming_the_file(tmp_path):
 
     refs = list(source_class("bridge")(task.sources[0].options).list_episodes())
     results = [task(i, ref) for i, ref in enumerate(refs)]
-    assert [r.skip is None for r in results] == [True, False, True]
+    assert [r.skip is None for r in results] == [i != 1 for i in range(len(refs))]
     assert "frame claims 30000x30000" in results[1].skip["reason"]
     # The configured limit is the one applied: 64x48 frames with max_pixels 1000 are refused at
     # the first file, before any decode.

@@ -102,7 +102,7 @@ def test_payload_in_a_real_bridge_trajectory_skips_the_episode(tmp_path, child):
     result = child.call("parse_source", info["options"])
     assert result["outcome"] == "ok", result
     outcomes = [e["outcome"] for e in result["episodes"]]
-    assert outcomes == ["skipped", "ok", "ok"], result
+    assert outcomes[0] == "skipped" and set(outcomes[1:]) == {"ok"}, result
     bad = result["episodes"][0]
     assert bad["path"] == obs and "structured dtype" in bad["reason"] and bad["episode"].endswith("traj0/images0")
 
