@@ -148,7 +148,8 @@ def droid_case(root: Path, case: str, i: int, info: dict):
     import h5py
 
     eid = next(iter(info["episodes"]))  # <lab>/success/<date>/<time>/ext1
-    traj = root / eid.rsplit("/", 1)[0]
+    time_dir = eid.rsplit("/", 2)[1]
+    traj = next(h.parent for h in root.rglob("trajectory.h5") if h.parent.name == time_dir and "success" in h.parts)
     steps = info["episodes"][eid]["num_frames"]
     serial = info["serials"]["ext1"]
     if case.startswith("ts_"):
