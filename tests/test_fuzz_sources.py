@@ -106,5 +106,8 @@ def test_fuzz_source(kind, kw, tmp_path_factory, child):
                 assert ep["reason"] and ep["path"], ep
             seen[ep["outcome"]] += 1
 
+    # Warm the child on the pristine input first: its imports (lerobot's for v3.0: 25-60 s on a
+    # loaded machine) must not count against the first example's timeout.
+    assert child.call("parse_source", info["options"])["outcome"] == "ok"
     run()
     assert seen["ok"] + seen["skipped"] > 0
