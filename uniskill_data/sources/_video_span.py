@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uniskill_data.config import DEFAULT_MAX_PIXELS
 from uniskill_data.errors import SourceError
+from uniskill_data.stages.limits import check_stream_pixels
 
 
 def decode_span(
@@ -31,6 +33,7 @@ def decode_span(
     span_end_s: float,
     tolerance_s: float,
     episode: str,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
 ) -> Iterator[np.ndarray]:
     """RGB frames whose absolute times (``pts * time_base``) match ``expected_s`` one to one.
 
@@ -51,6 +54,7 @@ def decode_span(
         if not container.streams.video:
             raise SourceError("container has no video stream", path=str(path), episode=episode)
         stream = container.streams.video[0]
+        check_stream_pixels(stream, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"
         tb = float(stream.time_base)
         first = float(expected_s[0])

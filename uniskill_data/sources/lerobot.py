@@ -61,6 +61,7 @@ from uniskill_data.episode import Episode
 from uniskill_data.errors import MissingDependencyError, SourceError
 from uniskill_data.sources._video_span import decode_span
 from uniskill_data.sources.base import EpisodeRef, Skipped, Source, SourceOptions
+from uniskill_data.stages.limits import PixelLimited
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
@@ -500,6 +501,8 @@ class LeRobotSource(Source):
             raise SourceError("no such episode or video key in the metadata", path=str(self.root), episode=eid)
         rows = self._episode_rows(meta, eid)
         ts = rows["timestamp"].astype(np.float64)
+        if not len(ts):  # a zero-frame episode: refused before ts[-1] below
+            raise SourceError("the episode has no frames (no rows in its data parquet)", path=str(meta.data_file), episode=eid)
         video, from_s, to_s = meta.videos[cam]
         if np.isfinite(to_s) and ts[-1] + from_s >= to_s + self.options.tolerance_s:
             raise SourceError(
@@ -518,7 +521,8 @@ class LeRobotSource(Source):
             camera=cam,
             fps=ds.fps,
             timestamps=ts - ts[0],
-            frames=lambda: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol, episode=eid),
+            frames=PixelLimited(lambda max_pixels: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol,
+                                                               episode=eid, max_pixels=max_pixels)),
             path=str(video),
             language="; ".join(tasks) if tasks else None,
             actions=rows.get(ACTION_KEY),
