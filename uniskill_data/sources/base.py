@@ -113,6 +113,15 @@ class Source(ABC):
     def ref(self, key: str, path: str | Path) -> EpisodeRef:
         return EpisodeRef(self.source_index, key, str(path))
 
+    def check(self) -> Iterator[tuple[str, str]]:
+        """Configuration mistakes, found cheaply before a build starts: ``(key, message)`` per
+        problem, the key being this source's option (``path``, ``cameras``, ``topics``). A root
+        that does not exist is one; formats whose cameras are only known from the data override
+        this to check them too. Bad inputs *inside* a dataset are not mistakes of the pipeline:
+        ``list_episodes`` and ``open_episode`` report those."""
+        if not self.root.exists():
+            yield "path", f"{self.root} does not exist"
+
     @abstractmethod
     def list_episodes(self) -> Iterator[EpisodeRef | Skipped]:
         """Every episode of the dataset, in a deterministic order."""

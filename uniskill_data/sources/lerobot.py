@@ -355,6 +355,22 @@ class LeRobotSource(Source):
             chosen.append(match[0])
         return chosen
 
+    def check(self) -> Iterator[tuple[str, str]]:
+        """``cameras`` against the video keys of ``meta/info.json``, read directly (no lerobot
+        import): a camera the dataset lacks is a pipeline mistake, not a skipped input. Metadata
+        that cannot be read is left to the listing to report."""
+        yield from super().check()
+        if self.options.cameras is None:
+            return
+        try:
+            info = _read_json(self.root / "meta" / "info.json")
+            keys = [k for k, ft in info["features"].items() if ft.get("dtype") == "video"]
+        except (SourceError, KeyError, AttributeError, TypeError):
+            return
+        for cam in self.options.cameras:
+            if sum(k == cam or k.rsplit(".", 1)[-1] == cam for k in keys) != 1:
+                yield "cameras", f"camera {cam!r} is not one video key of this dataset (video keys: {', '.join(keys) or 'none'})"
+
     @staticmethod
     def episode_id(index: int, video_key: str) -> str:
         return f"episode_{index:06d}/{video_key}"

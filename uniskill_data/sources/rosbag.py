@@ -187,6 +187,39 @@ class RosbagSource(Source):
         edges = [0, *cuts.tolist(), len(key_ns)]
         return list(zip(edges[:-1], edges[1:], strict=True))
 
+    def check(self) -> Iterator[tuple[str, str]]:
+        """A selected topic that no bag has as an image topic is a pipeline mistake (a topic
+        missing from some bags only is reported per bag by the listing). Only bags' indexes are
+        read; bags that cannot be opened are left to the listing to report."""
+        yield from super().check()
+        selected = self._selected()
+        if not selected or not self.root.exists():
+            return
+        key = "topics" if self.options.topics else "cameras"
+        images: set[str] = set()
+        types: dict[str, str] = {}
+        opened = False
+        for bag in find_bags(self.root):
+            try:
+                reader = self._checkout(bag)
+            except SourceError:
+                continue
+            opened = True
+            for conn in reader.connections:
+                types.setdefault(conn.topic, conn.msgtype)
+                if conn.msgtype in IMAGE_TYPES:
+                    images.add(conn.topic)
+            self._checkin(bag, reader)
+            if images.issuperset(selected):
+                return
+        if not opened:
+            return
+        for topic in selected:
+            if topic in images:
+                continue
+            what = f"is {types[topic]}, not an image type" if topic in types else "is in none of the bags"
+            yield key, f"topic {topic} {what} (image topics: {', '.join(sorted(images)) or 'none'})"
+
     def list_episodes(self) -> Iterator[EpisodeRef | Skipped]:
         root = self.root
         if not root.exists():
