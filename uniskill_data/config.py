@@ -146,18 +146,23 @@ class PipelineConfig(_Strict):
 
     def pairs_for(self, source: SourceOptions) -> PairsConfig:
         """The pair settings of one source: the pipeline's, with the source's overrides."""
-        if not source.pairs:
-            return self.pairs
-        merged = {**self.pairs.model_dump(exclude_unset=True), **source.pairs}
-        if any(k in source.pairs for k in ("per_episode", "stride", "sliding")):
-            for k in ("per_episode", "stride", "sliding"):  # a source's anchor mode replaces the global one
-                if k not in source.pairs:
-                    merged.pop(k, None)
-        return PairsConfig.model_validate(merged)
+        return merge_pairs(self.pairs, source.pairs)
 
     def resolved(self) -> dict[str, Any]:
         """The full pipeline with every default filled in, as JSON-able data."""
         return self.model_dump(mode="json", serialize_as_any=True)
+
+
+def merge_pairs(base: PairsConfig, overrides: dict[str, Any] | None) -> PairsConfig:
+    """``base`` with one source's ``pairs:`` overrides (also used to describe a built manifest)."""
+    if not overrides:
+        return base
+    merged = {**base.model_dump(exclude_unset=True), **overrides}
+    if any(k in overrides for k in ("per_episode", "stride", "sliding")):
+        for k in ("per_episode", "stride", "sliding"):  # a source's anchor mode replaces the global one
+            if k not in overrides:
+                merged.pop(k, None)
+    return PairsConfig.model_validate(merged)
 
 
 def _describe(exc: ValidationError, prefix: str = "") -> str:
