@@ -69,3 +69,40 @@ def test_every_recipe_in_pipelines_validates():
     assert recipes
     for recipe in recipes:
         load_pipeline(recipe)
+
+
+def test_set_paths_resolve_against_the_current_directory(tmp_path, monkeypatch):
+    """Paths in the YAML resolve against its folder; paths given with --set against the cwd."""
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    two = BASE + "  - {kind: video_folder, name: b, path: other, embodiment: robot}\n"
+    cfg = load_pipeline(write(conf, two), ["sources.0.path=mine", "depth.model=models/dav2"])
+    assert cfg.sources[0].path == str(work / "mine")
+    assert cfg.sources[1].path == str(conf / "other")  # untouched by --set: the YAML's folder
+    assert str(cfg.depth.model) == str(work / "models" / "dav2")
+    assert load_pipeline(write(conf, two), ["sources.0.path=/abs/x"]).sources[0].path == "/abs/x"
+
+
+@pytest.mark.parametrize(
+    "override, needle",
+    [
+        ("sources.5.path=/x", "--set sources.5.path: sources has 1 entries (indices 0..0), no 5"),
+        ("sources.name=x", "--set sources.name: sources is a list; use an index"),
+        ("sources.-1.path=x", "sources is a list; use an index"),
+        ("sources.0.path.deeper=1", "--set sources.0.path.deeper: sources.0.path is"),
+        ("pairs..seed=1", "expected key=value with a dotted key"),
+        ("pairs.k_seconds=[1,", "--set pairs.k_seconds: value '[1,' is not valid YAML"),
+    ],
+)
+def test_bad_set_keys_are_config_errors_naming_the_key(tmp_path, override, needle):
+    with pytest.raises(ConfigError) as exc:
+        load_pipeline(write(tmp_path, BASE), [override])
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_set_into_an_empty_section(tmp_path):
+    cfg = load_pipeline(write(tmp_path, BASE + "shards:\n"), ["shards.max_bytes=4096"])
+    assert cfg.shards.max_bytes == 4096
