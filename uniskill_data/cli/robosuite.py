@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 
+from uniskill_data.cli._args import nonnegative_int, positive_int
 from uniskill_data.robosuite import CAMERAS, ROBOTS, TASKS
 
 
@@ -19,15 +20,15 @@ def register(subparsers) -> None:
     )
     demos.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")
     demos.add_argument("--robot", required=True, help=f"one of {', '.join(ROBOTS)}")
-    demos.add_argument("--episodes", type=int, required=True, help="successful episodes to record")
+    demos.add_argument("--episodes", type=positive_int, required=True, help="successful episodes to record")
     demos.add_argument("--out", required=True, help="dataset root to create (must not exist or be empty)")
-    demos.add_argument("--seed", type=int, default=0, help="seed of the first attempt; attempt k uses seed+k")
+    demos.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the first attempt; attempt k uses seed+k")
     demos.add_argument(
         "--cameras", default=",".join(CAMERAS), help=f"comma-separated cameras (default {','.join(CAMERAS)})"
     )
-    demos.add_argument("--size", type=int, default=128, help="square image size in pixels (default 128)")
-    demos.add_argument("--max-steps", type=int, default=None, help="step budget per attempt (default per task)")
-    demos.add_argument("--max-attempts", type=int, default=None, help="give up after this many attempts (default 3N+5)")
+    demos.add_argument("--size", type=positive_int, default=128, help="square image size in pixels (default 128)")
+    demos.add_argument("--max-steps", type=positive_int, default=None, help="step budget per attempt (default per task)")
+    demos.add_argument("--max-attempts", type=positive_int, default=None, help="give up after this many attempts (default 3N+5)")
     demos.set_defaults(func=run_demos)
 
     replay = subparsers.add_parser(
@@ -37,14 +38,21 @@ def register(subparsers) -> None:
         "recorded actions. Exit code 0 when the replay succeeds and ends in exactly the recorded final state, else 1.",
     )
     replay.add_argument("dataset", help="dataset root written by robosuite-demos")
-    replay.add_argument("--episode", type=int, default=0, help="episode index (default 0)")
+    replay.add_argument("--episode", type=nonnegative_int, default=0, help="episode index (default 0)")
     replay.set_defaults(func=run_replay)
 
 
 def run_demos(args: argparse.Namespace) -> int:
-    from uniskill_data.robosuite.record import record_demos
+    from uniskill_data.robosuite.catalog import check_demo_args, check_demo_out
 
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()]
+    # Before record (numpy, scipy) and then robosuite, lerobot and torch are imported: a typo
+    # is answered in well under a second instead of after 15-20 s of imports.
+    check_demo_args(args.task, args.robot, cameras=cameras, size=args.size)
+    check_demo_out(args.out)
+
+    from uniskill_data.robosuite.record import record_demos
+
     report = record_demos(
         args.task,
         args.robot,
@@ -64,6 +72,9 @@ def run_demos(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from uniskill_data.robosuite.catalog import check_demo_dataset
+
+    check_demo_dataset(args.dataset)
     from uniskill_data.robosuite.replay import replay_episode
 
     result = replay_episode(args.dataset, args.episode)

@@ -1,5 +1,4 @@
-"""Building robosuite environments for scripted demos: the task and robot catalogue, the
-headless GL backend, and an ``EnvSpec`` that holds every argument needed to rebuild an
+"""Building robosuite environments for scripted demos: the headless GL backend, and an ``EnvSpec`` that holds every argument needed to rebuild an
 environment exactly (it is written next to each dataset so episodes can be replayed).
 
 robosuite and mujoco are imported inside functions: ``uniskill-data --help`` must not pay for
@@ -11,62 +10,26 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from dataclasses import dataclass
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
-from uniskill_data.errors import UniskillError
-
-CONTROL_FREQ = 20  # Hz; also the fps of the recorded datasets
-CONTROLLER = "OSC_POSE"
-CAMERAS = ("agentview", "robot0_eye_in_hand")
-ROBOTS = ("Panda", "Sawyer", "UR5e", "Kinova3", "IIWA", "Jaco")
-
-
-class RobosuiteError(UniskillError):
-    """A robosuite demo cannot be made or replayed; the message names the bad value."""
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    env_name: str
-    instruction: str  # the natural-language `task` string stored with every frame
-    horizon: int  # default step budget of one scripted attempt
-    env_kwargs: tuple[tuple[str, Any], ...] = ()
-
-
-TASKS: dict[str, TaskSpec] = {
-    "Lift": TaskSpec("Lift", "pick up the red cube", horizon=300),
-    "Stack": TaskSpec("Stack", "stack the red cube on top of the green cube", horizon=400),
-    "PickPlaceCan": TaskSpec("PickPlaceCan", "pick up the can and place it in its bin", horizon=500),
-    "Door": TaskSpec("Door", "pull the door open by its handle", horizon=400, env_kwargs=(("use_latch", False),)),
-}
-
-GL_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri", "osmesa": "libosmesa6"}
-
-
-def check_task(task: str) -> TaskSpec:
-    if task not in TASKS:
-        raise RobosuiteError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
-    return TASKS[task]
-
-
-def check_robot(robot: str) -> str:
-    if robot not in ROBOTS:
-        raise RobosuiteError(f"unknown robot {robot!r}; valid robots: {', '.join(ROBOTS)}")
-    return robot
-
-
-def check_cameras(cameras: list[str]) -> list[str]:
-    if not cameras:
-        raise RobosuiteError(f"no camera given (--cameras); valid cameras: {', '.join(CAMERAS)}")
-    bad = [c for c in cameras if c not in CAMERAS]
-    if bad:
-        raise RobosuiteError(f"unknown camera(s) {', '.join(map(repr, bad))}; valid cameras: {', '.join(CAMERAS)}")
-    if len(set(cameras)) != len(cameras):
-        raise RobosuiteError(f"camera listed twice in {','.join(cameras)} (--cameras)")
-    return list(cameras)
+# The catalogue and argument checks live in catalog.py (no heavy imports); re-exported here.
+from uniskill_data.robosuite.catalog import (  # noqa: F401
+    CAMERAS,
+    CONTROL_FREQ,
+    CONTROLLER,
+    GL_PACKAGES,
+    ROBOTS,
+    TASKS,
+    RobosuiteError,
+    TaskSpec,
+    check_cameras,
+    check_demo_args,
+    check_demo_out,
+    check_robot,
+    check_task,
+)
 
 
 class EnvSpec(BaseModel):
@@ -113,12 +76,7 @@ class EnvSpec(BaseModel):
 def env_spec(
     task: str, robot: str, *, cameras: list[str], size: int, render: bool = True, model_seed: int = 0
 ) -> EnvSpec:
-    spec = check_task(task)
-    check_robot(robot)
-    if render:
-        check_cameras(cameras)
-    if size < 16 or size > 1024:
-        raise RobosuiteError(f"image size {size} is out of range; use 16..1024 pixels (--size)")
+    spec = check_demo_args(task, robot, cameras=cameras, size=size, render=render)
     _import_robosuite(render)
     from robosuite.controllers import load_composite_controller_config
 

@@ -23,11 +23,14 @@ from pathlib import Path
 import numpy as np
 
 from uniskill_data.errors import MissingDependencyError
+from uniskill_data.robosuite.catalog import ENV_FILE, EPISODES_FILE
 from uniskill_data.robosuite.envs import (
     CONTROL_FREQ,
     TASKS,
     EnvSpec,
     RobosuiteError,
+    check_demo_args,
+    check_demo_out,
     env_spec,
     make_env,
     select_gl_backend,
@@ -36,8 +39,6 @@ from uniskill_data.robosuite.rollout import run_attempt
 
 log = logging.getLogger(__name__)
 
-ENV_FILE = "meta/robosuite_env.json"
-EPISODES_FILE = "meta/robosuite_episodes.jsonl"
 ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
 
 
@@ -115,13 +116,14 @@ def record_demos(
 ) -> DemoReport:
     """Run seeded scripted attempts until ``episodes`` succeed (or ``max_attempts``, default
     3 x episodes + 5, run out) and write the successful ones to a LeRobot dataset at ``out``."""
-    LeRobotDataset = import_lerobot_dataset()
-    os.environ.setdefault("SVT_LOG", "1")  # libsvtav1 (lerobot's encoder) prints its config otherwise
     root = Path(out)
+    # Everything checkable is checked before lerobot and robosuite are imported (seconds).
+    check_demo_args(task, robot, cameras=list(cameras), size=size)
     if episodes < 1:
         raise RobosuiteError(f"--episodes must be at least 1, got {episodes}")
-    if root.exists() and any(root.iterdir()):
-        raise RobosuiteError(f"output directory {root} already exists and is not empty; choose a new --out")
+    check_demo_out(root)
+    LeRobotDataset = import_lerobot_dataset()
+    os.environ.setdefault("SVT_LOG", "1")  # libsvtav1 (lerobot's encoder) prints its config otherwise
     spec = env_spec(task, robot, cameras=list(cameras), size=size, render=True, model_seed=seed)
     instruction = TASKS[task].instruction
     max_steps = max_steps or TASKS[task].horizon
@@ -184,7 +186,24 @@ def record_demos(
         )
     _remove_empty_dirs(root / "images")  # lerobot's PNG staging area, emptied by its encoder
     _write_side_files(root, spec, kept)
+    for camera, codec in written_codecs(root).items():
+        log.info("%s: video codec written: %s", camera, codec)
     return DemoReport(task, robot, attempts, len(kept), frames, root)
+
+
+def written_codecs(root: Path) -> dict[str, str]:
+    """The codec of each camera's first video file as the file itself says (PyAV's probe), not
+    what lerobot announced: lerobot logs "Using video codec" for configs it never encodes with."""
+    import av
+
+    out = {}
+    for camera_dir in sorted((root / "videos").glob("*")):
+        files = sorted(camera_dir.glob("chunk-*/file-*.mp4"))
+        if files:
+            with av.open(str(files[0])) as container:
+                codec = container.streams.video[0].codec_context.codec
+                out[camera_dir.name] = codec.canonical_name
+    return out
 
 
 def _remove_empty_dirs(path: Path) -> None:
