@@ -60,33 +60,68 @@ class BuildStats:
         return cls([SourceStats.model_validate(d) for d in data])
 
 
-def plot_stats(sources: list[SourceStats], path: Path) -> Path:
-    """Episode durations and pair offsets k per source, as one PNG."""
+# Series that overlap (two sources with the same histogram) must all stay visible: each later
+# one is drawn thinner and dashed on top of the earlier, wider ones, which show at its edges and gaps.
+_STYLES = ["-", "--", "-.", ":"]
+
+
+def _series_style(i: int, n: int) -> dict:
+    return {"linestyle": _STYLES[i % len(_STYLES)], "linewidth": 1.2 + 2.0 * (n - 1 - i) / max(n - 1, 1), "alpha": 0.9}
+
+
+def _wrap(name: str, width: int = 14) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.wrap(name, width, break_on_hyphens=False, break_long_words=True)) or name
+
+
+def stats_figure(sources: list[SourceStats]):
+    """Episodes per source, episode durations and pair offsets k per source, as one figure."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    names = [s.name for s in sources]
-    axes[0].bar(names, [s.episodes for s in sources], label="episodes")
-    axes[0].bar(names, [s.skipped for s in sources], bottom=[s.episodes for s in sources], label="skipped")
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    x = list(range(len(sources)))
+    axes[0].bar(x, [s.episodes for s in sources], label="episodes")
+    axes[0].bar(x, [s.skipped for s in sources], bottom=[s.episodes for s in sources], label="skipped")
+    long = any(len(s.name) > 10 for s in sources) or len(sources) > 4
+    axes[0].set_xticks(x, [_wrap(s.name) for s in sources], rotation=30 if long else 0, ha="right" if long else "center")
     axes[0].set_title("episodes per source")
     axes[0].legend()
-    for s in sources:
+    n = len(sources)
+    for i, s in enumerate(sources):
+        style = _series_style(i, n)
         if s.duration_hist:
             c = s.duration_hist.counts
-            axes[1].step(range(len(c)), c, where="mid", label=s.name)
+            axes[1].step(range(len(c)), c, where="mid", label=s.name, color=f"C{i}", **style)
         if s.k_seconds_hist:
             e, c = s.k_seconds_hist.edges, s.k_seconds_hist.counts
-            axes[2].step(e[:-2], c[:-1], where="post", label=s.name)
+            axes[2].step(e[:-2], c[:-1], where="post", label=s.name, color=f"C{i}", **style)
     axes[1].set_xticks(range(len(DURATION_EDGES) - 1), [f"<{e:g}" for e in DURATION_EDGES[1:-1]] + ["more"], rotation=45)
     axes[1].set_title("episode duration (s)")
+    axes[1].set_ylabel("episodes")
     axes[2].set_title("pair offset k (s)")
     axes[2].set_xlabel("seconds")
+    axes[2].set_ylabel("pairs")
+    for ax in axes:  # every y axis counts something: episodes or pairs
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_ylim(bottom=0)
     for ax in axes[1:]:
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
+
+
+def plot_stats(sources: list[SourceStats], path: Path) -> Path:
+    """``stats_figure`` saved to ``path`` (the format follows its suffix: png, svg, pdf)."""
+    import matplotlib.pyplot as plt
+
+    fig = stats_figure(sources)
+    try:
+        fig.savefig(path, dpi=100)
+    finally:
+        plt.close(fig)
     return path

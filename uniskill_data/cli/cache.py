@@ -52,19 +52,53 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     prune.set_defaults(func=run_prune)
 
 
-def run_info(args: argparse.Namespace) -> int:
-    from uniskill_data.depth_cache import DepthCache
+def _cache_file(args: argparse.Namespace):
+    """The cache file ``--cache`` (or the default) points at; nothing is created."""
+    from pathlib import Path
 
-    with DepthCache(args.cache) as cache:
-        info = cache.info()
-    if args.json:
-        print(json.dumps(info.to_dict(), indent=2))
+    from uniskill_data.depth_cache import CACHE_FILE, default_cache_dir
+
+    directory = Path(args.cache).expanduser() if args.cache else default_cache_dir()
+    return directory / CACHE_FILE
+
+
+def _file_sizes(path) -> dict[str, int]:
+    """Bytes of the cache's files as ``ls -l`` shows them: the database and, if SQLite left them,
+    its write-ahead log and shared-memory index."""
+    from pathlib import Path
+
+    files = [Path(path), Path(f"{path}-wal"), Path(f"{path}-shm")]
+    return {p.name: p.stat().st_size for p in files if p.exists()}
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from uniskill_data.depth_cache import CacheInfo, DepthCache
+
+    path = _cache_file(args)
+    if not path.exists():  # say so; do not create a folder just to report it empty
+        if args.json:
+            print(json.dumps({**CacheInfo(str(path), 0, 0, 0).to_dict(), "files": {}}, indent=2))
+        else:
+            print(f"{path}: no depth cache here (nothing has been built with depth: into it)")
         return 0
-    print(f"{info.path}: {info.entries} depth maps, {human(info.bytes)} ({human(info.file_bytes)} on disk)")
+    with DepthCache(path.parent) as cache:
+        info = cache.info()
+    # Measured after closing: SQLite folds its write-ahead log back into the file on close, so
+    # these are the sizes `ls -l` shows afterwards (measured while open, they were not).
+    files = _file_sizes(path)
+    info = replace(info, file_bytes=sum(files.values()))
+    if args.json:
+        print(json.dumps({**info.to_dict(), "files": files}, indent=2))
+        return 0
+    listing = ", ".join(f"{name} {n} B" for name, n in files.items())
+    print(f"{info.path}: {info.entries} depth maps; depth maps {human(info.bytes)} ({info.bytes} B), "
+          f"files on disk {human(info.file_bytes)} ({listing})")
     for s in info.spaces:
         used = time.strftime("%Y-%m-%d %H:%M", time.localtime(s.last_used))
         print(f"  model {s.model[:12]}  resolution {s.resolution}  {s.variant}: "
-              f"{s.entries} maps, {human(s.bytes)}, last used {used}")
+              f"{s.entries} maps, {human(s.bytes)} ({s.bytes} B), last used {used}")
     return 0
 
 
@@ -74,7 +108,11 @@ def run_prune(args: argparse.Namespace) -> int:
     if args.older_than is not None and args.older_than < 0:
         raise ConfigError(f"--older-than {args.older_than}: must be >= 0 days")
     max_bytes = parse_size(args.max_size) if args.max_size is not None else None
-    with DepthCache(args.cache) as cache:
+    path = _cache_file(args)
+    if not path.exists():
+        print(f"{path}: no depth cache here; nothing to remove")
+        return 0
+    with DepthCache(path.parent) as cache:
         result = cache.prune(
             older_than_s=args.older_than * 86400 if args.older_than is not None else None,
             max_bytes=max_bytes,

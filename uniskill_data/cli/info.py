@@ -5,12 +5,17 @@ from __future__ import annotations
 import argparse
 import json
 
+from uniskill_data.cli._args import output_file
+
+PLOT_FORMATS = (".png", ".svg", ".pdf")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("info", help="summarise a built dataset")
     p.add_argument("dataset", help="dataset directory (or its manifest.json)")
     p.add_argument("--json", action="store_true", help="print the whole manifest as JSON")
-    p.add_argument("--plot", metavar="FILE.png", help="also plot per-source statistics to this PNG")
+    p.add_argument("--plot", metavar="FILE.png", type=output_file(*PLOT_FORMATS),
+                   help=f"also plot per-source statistics to this file ({', '.join(PLOT_FORMATS)}; its folder must exist)")
     p.set_defaults(func=run)
 
 

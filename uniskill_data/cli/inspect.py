@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 import time
 
+from uniskill_data.cli._args import nonnegative_int, output_file
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("inspect", help="show a built dataset in Rerun (episodes, pairs, k, metadata)")
     p.add_argument("dataset", help="dataset directory")
-    p.add_argument("--save", metavar="FILE.rrd", help="write a Rerun recording to this file")
-    p.add_argument("--limit", type=int, default=20, help="log at most N episodes (default 20; 0 = all)")
+    p.add_argument("--save", metavar="FILE.rrd", type=output_file(".rrd"),
+                   help="write a Rerun recording to this file (.rrd; its folder must exist)")
+    p.add_argument("--limit", type=nonnegative_int, default=20, help="log at most N episodes (default 20; 0 = all)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true", help="open a local Rerun viewer")
     g.add_argument("--serve", action="store_true", help="serve over gRPC for a remote viewer (Ctrl-C to stop)")
