@@ -36,16 +36,21 @@ class _Noise(logging.Filter):
 def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    handler._uniskill = True
     root = logging.getLogger()
-    for old in list(root.handlers):
-        root.removeHandler(old)
+    for old in list(root.handlers):  # ours from an earlier main() in this process; others stay
+        if getattr(old, "_uniskill", False):
+            root.removeHandler(old)
     root.addHandler(handler)
     root.setLevel(logging.ERROR if quiet else logging.WARNING)
     logging.getLogger(OURS).setLevel(logging.DEBUG if verbose else logging.ERROR if quiet else logging.INFO)
     noise = _Noise(verbose)
     handler.addFilter(noise)
     # robosuite logs through its own console handler too: filter at the logger, before any handler.
-    logging.getLogger("robosuite_logs").addFilter(noise)
+    robosuite = logging.getLogger("robosuite_logs")
+    for old in [f for f in robosuite.filters if isinstance(f, _Noise)]:
+        robosuite.removeFilter(old)
+    robosuite.addFilter(noise)
     warnings.filterwarnings("ignore", category=SyntaxWarning)  # invalid escapes in robosuite's docstrings
     # datasets' "Map: 100%|..." bars while lerobot writes a dataset; read when datasets is imported.
     os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")
