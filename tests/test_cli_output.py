@@ -249,3 +249,27 @@ def test_plot_keeps_overlapping_series_visible_ticks_integer_and_names_apart():
         import matplotlib.pyplot as plt
 
         plt.close(fig)
+
+
+# --- preflight: what is and is not a pipeline mistake -------------------------------------------
+
+
+def test_preflight_accepts_a_topic_only_some_bags_have_and_names_the_key_otherwise(tmp_path):
+    """In the real samples /spot/camera/hand_color/image is in the raw bag only: not a mistake
+    (the other bag's listing reports it). A topic of no bag, and a camera key are mistakes."""
+    from uniskill_data.config import load_pipeline
+    from uniskill_data.preflight import find_problems
+
+    rosbag = shared_file("rosbag")
+    lerobot = shared_file("lerobot/lerobot_v21_unitree_g1_ep29")
+    p = _pipeline(tmp_path, (
+        "sources:\n"
+        f"  - {{kind: rosbag, name: ok, path: {rosbag}, embodiment: spot, topics: [/spot/camera/hand_color/image]}}\n"
+        f"  - {{kind: rosbag, name: bad, path: {rosbag}, embodiment: spot, cameras: [/nope]}}\n"
+        f"  - {{kind: lerobot, name: g1, path: {lerobot}, embodiment: g1, cameras: [cam_high]}}\n"
+        f"  - {{kind: lerobot, name: g1_typo, path: {lerobot}, embodiment: g1, cameras: [observation.images.cam_low]}}\n"
+    ))
+    problems = find_problems(load_pipeline(p))
+    assert len(problems) == 2, problems
+    assert problems[0].startswith("sources[1].cameras (bad): topic /nope is in none of the bags")
+    assert problems[1].startswith("sources[3].cameras (g1_typo): camera 'observation.images.cam_low'")

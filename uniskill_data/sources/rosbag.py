@@ -201,15 +201,17 @@ class RosbagSource(Source):
         opened = False
         for bag in find_bags(self.root):
             try:
-                reader = self._checkout(bag)
+                reader = _open_reader(bag)
             except SourceError:
                 continue
             opened = True
-            for conn in reader.connections:
-                types.setdefault(conn.topic, conn.msgtype)
-                if conn.msgtype in IMAGE_TYPES:
-                    images.add(conn.topic)
-            self._checkin(bag, reader)
+            try:
+                for conn in reader.connections:
+                    types.setdefault(conn.topic, conn.msgtype)
+                    if conn.msgtype in IMAGE_TYPES:
+                        images.add(conn.topic)
+            finally:
+                reader.close()
             if images.issuperset(selected):
                 return
         if not opened:
