@@ -1,5 +1,7 @@
-"""Building robosuite environments for scripted demos: the headless GL backend, and an ``EnvSpec`` that holds every argument needed to rebuild an
-environment exactly (it is written next to each dataset so episodes can be replayed).
+"""Building robosuite environments for scripted demos: the headless GL backend, and an
+``EnvSpec`` that holds every argument needed to rebuild an environment exactly (it is written
+next to each dataset so episodes can be replayed). The task and robot catalogue and the argument
+checks are in ``catalog.py``.
 
 robosuite and mujoco are imported inside functions: ``uniskill-data --help`` must not pay for
 them, and the GL backend has to be chosen before mujoco is first imported.
