@@ -209,3 +209,12 @@ def test_help_promises_no_training(tmp_path):
     code, out, _, imported = run(["--help"], tmp_path)
     assert code == 0 and "train" not in out.lower()
     assert not imported & set(HEAVY)
+
+
+@pytest.mark.parametrize("override", ["sources.5.path=/x", "sources.name=x"])
+def test_bad_set_key_answers_before_the_schema_imports(good_pipeline, tmp_path, override):
+    """The schema imports every source format (numpy, OpenCV: about a second); a bad --set key
+    needs only the YAML."""
+    code, _, err, imported = run(["build", str(good_pipeline), "--out", str(tmp_path / "o"), "--set", override], tmp_path)
+    assert code == 2 and "--set" in err
+    assert not imported & {"numpy", "cv2", "av"}, sorted(imported & {"numpy", "cv2", "av"})

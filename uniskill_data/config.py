@@ -7,10 +7,10 @@ import copy
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from uniskill_data.errors import ConfigError
+from uniskill_data.overrides import apply_overrides, read_pipeline_file, resolve_paths  # noqa: F401 - apply_overrides re-exported
 from uniskill_data.sources import SourceOptions, source_class
 from uniskill_data.stages.depth import DepthConfig
 
@@ -181,83 +181,20 @@ def _describe(exc: ValidationError, prefix: str = "") -> str:
     return "; ".join(parts)
 
 
-def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Apply ``--set key.path=value`` overrides (value parsed as YAML; list indices allowed).
-    A key that cannot be followed (an index out of range, a name where a list needs an index, a
-    key under a plain value) is a ConfigError naming the key, never a traceback."""
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        key, raw = item.split("=", 1)
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML: {' '.join(str(exc).split())}") from None
-        parts = key.split(".")
-        if not key or "" in parts:
-            raise ConfigError(f"--set {item!r}: expected key=value with a dotted key such as pairs.per_episode")
-        node: Any = data
-        for depth, part in enumerate(parts):
-            here = ".".join(parts[:depth]) or "the pipeline"
-            last = depth == len(parts) - 1
-            if isinstance(node, list):
-                if not part.isdigit():
-                    raise ConfigError(f"--set {key}: {here} is a list; use an index (0..{len(node) - 1}) where {part!r} is")
-                i = int(part)
-                if i >= len(node):
-                    raise ConfigError(f"--set {key}: {here} has {len(node)} entries (indices 0..{len(node) - 1}), no {i}")
-                if last:
-                    node[i] = value
-                else:
-                    node = node[i]
-            elif isinstance(node, dict):
-                if last:
-                    node[part] = value
-                else:
-                    if node.get(part) is None:  # absent, or left empty in the YAML (`depth:`)
-                        node[part] = {}
-                    node = node[part]
-            else:
-                raise ConfigError(f"--set {key}: {here} is {node!r}, not a mapping or list, so it has no {part!r}")
-    return data
-
-
-def _resolve_paths(data: dict[str, Any], base: Path) -> None:
-    """Make relative source paths and the depth model path absolute against ``base`` (a path
-    already absolute is left alone)."""
-
-    def resolve(p: str) -> str:
-        q = Path(p).expanduser()
-        return str(q if q.is_absolute() else (base / q).resolve())
-
-    for entry in data.get("sources") or []:
-        if isinstance(entry, dict) and isinstance(entry.get("path"), str):
-            entry["path"] = resolve(entry["path"])
-    if isinstance(data.get("depth"), dict) and isinstance(data["depth"].get("model"), str):
-        data["depth"]["model"] = resolve(data["depth"]["model"])
-
-
 def load_pipeline(path: str | Path | None = None, overrides: list[str] | None = None, data: dict | None = None) -> PipelineConfig:
     """Read and validate a pipeline YAML file. Relative paths in the file (``sources[].path``,
     ``depth.model``) resolve against the file's directory, so recipes work from any working
     directory; relative paths given in ``overrides`` (``--set sources.0.path=data``) resolve
     against the current directory, as any command-line path does."""
     if data is None:
-        p = Path(path)
-        try:
-            data = yaml.safe_load(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"pipeline file not found: {p}") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {' '.join(str(exc).split())}") from None
-        base = p.resolve().parent
+        data, base = read_pipeline_file(path), Path(path).resolve().parent
     else:
         data, base = copy.deepcopy(data), Path.cwd()
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a pipeline is a mapping with `sources:` and optional pairs/frames/shards")
-    _resolve_paths(data, base)  # the file's own paths, before --set can add relative ones
+    resolve_paths(data, base)  # the file's own paths, before --set can add relative ones
     data = apply_overrides(data, overrides or [])
-    _resolve_paths(data, Path.cwd())  # only --set values can still be relative here
+    resolve_paths(data, Path.cwd())  # only --set values can still be relative here
     try:
         return PipelineConfig.model_validate(data)
     except ValidationError as exc:

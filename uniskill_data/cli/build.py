@@ -30,13 +30,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uniskill_data.config import load_pipeline
     from uniskill_data.errors import ConfigError
-    from uniskill_data.preflight import check_pipeline, find_problems
+    from uniskill_data.overrides import check_overrides
 
+    # Mistakes in the arguments answer before the schema imports every format (numpy, OpenCV).
     out = Path(args.out).expanduser()
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {args.out}: is a file, not a directory; choose a directory")
+    check_overrides(args.pipeline, args.overrides)
+
+    from uniskill_data.config import load_pipeline
+    from uniskill_data.preflight import check_pipeline, find_problems
+
     cfg = load_pipeline(args.pipeline, args.overrides)
     if args.allow_empty_sources:
         for problem in find_problems(cfg):
