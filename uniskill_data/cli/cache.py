@@ -81,7 +81,7 @@ def run_info(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps({**CacheInfo(str(path), 0, 0, 0).to_dict(), "files": {}}, indent=2))
         else:
-            print(f"{path}: no depth cache here (nothing has been built with depth: into it)")
+            print(f"{path}: 0 depth maps; no depth cache here yet (nothing has been built with depth: into it)")
         return 0
     with DepthCache(path.parent) as cache:
         info = cache.info()
@@ -108,6 +108,8 @@ def run_prune(args: argparse.Namespace) -> int:
     if args.older_than is not None and args.older_than < 0:
         raise ConfigError(f"--older-than {args.older_than}: must be >= 0 days")
     max_bytes = parse_size(args.max_size) if args.max_size is not None else None
+    if not (args.all or args.model or args.older_than is not None or max_bytes is not None):
+        raise ConfigError("prune needs a criterion: --all, --model FP, --older-than DAYS or --max-size SIZE")
     path = _cache_file(args)
     if not path.exists():
         print(f"{path}: no depth cache here; nothing to remove")
