@@ -7,10 +7,10 @@ import copy
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from uniskill_data.errors import ConfigError
+from uniskill_data.overrides import apply_overrides, read_pipeline_file, resolve_paths  # noqa: F401 - apply_overrides re-exported
 from uniskill_data.sources import SourceOptions, source_class
 from uniskill_data.stages.depth import DepthConfig
 
@@ -153,18 +153,23 @@ class PipelineConfig(_Strict):
 
     def pairs_for(self, source: SourceOptions) -> PairsConfig:
         """The pair settings of one source: the pipeline's, with the source's overrides."""
-        if not source.pairs:
-            return self.pairs
-        merged = {**self.pairs.model_dump(exclude_unset=True), **source.pairs}
-        if any(k in source.pairs for k in ("per_episode", "stride", "sliding")):
-            for k in ("per_episode", "stride", "sliding"):  # a source's anchor mode replaces the global one
-                if k not in source.pairs:
-                    merged.pop(k, None)
-        return PairsConfig.model_validate(merged)
+        return merge_pairs(self.pairs, source.pairs)
 
     def resolved(self) -> dict[str, Any]:
         """The full pipeline with every default filled in, as JSON-able data."""
         return self.model_dump(mode="json", serialize_as_any=True)
+
+
+def merge_pairs(base: PairsConfig, overrides: dict[str, Any] | None) -> PairsConfig:
+    """``base`` with one source's ``pairs:`` overrides (also used to describe a built manifest)."""
+    if not overrides:
+        return base
+    merged = {**base.model_dump(exclude_unset=True), **overrides}
+    if any(k in overrides for k in ("per_episode", "stride", "sliding")):
+        for k in ("per_episode", "stride", "sliding"):  # a source's anchor mode replaces the global one
+            if k not in overrides:
+                merged.pop(k, None)
+    return PairsConfig.model_validate(merged)
 
 
 def _describe(exc: ValidationError, prefix: str = "") -> str:
@@ -176,54 +181,20 @@ def _describe(exc: ValidationError, prefix: str = "") -> str:
     return "; ".join(parts)
 
 
-def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Apply ``--set key.path=value`` overrides (value parsed as YAML; list indices allowed)."""
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        key, raw = item.split("=", 1)
-        value = yaml.safe_load(raw)
-        node: Any = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            if isinstance(node, list):
-                node = node[int(part)]
-            else:
-                node = node.setdefault(part, {})
-        last = parts[-1]
-        if isinstance(node, list):
-            node[int(last)] = value
-        else:
-            node[last] = value
-    return data
-
-
 def load_pipeline(path: str | Path | None = None, overrides: list[str] | None = None, data: dict | None = None) -> PipelineConfig:
-    """Read and validate a pipeline YAML file. Relative source paths resolve against the file's
-    directory, so recipes work from any working directory."""
+    """Read and validate a pipeline YAML file. Relative paths in the file (``sources[].path``,
+    ``depth.model``) resolve against the file's directory, so recipes work from any working
+    directory; relative paths given in ``overrides`` (``--set sources.0.path=data``) resolve
+    against the current directory, as any command-line path does."""
     if data is None:
-        p = Path(path)
-        try:
-            data = yaml.safe_load(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"pipeline file not found: {p}") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
-        base = p.resolve().parent
+        data, base = read_pipeline_file(path), Path(path).resolve().parent
     else:
         data, base = copy.deepcopy(data), Path.cwd()
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a pipeline is a mapping with `sources:` and optional pairs/frames/shards")
+    resolve_paths(data, base)  # the file's own paths, before --set can add relative ones
     data = apply_overrides(data, overrides or [])
-    def resolve(p: str) -> str:
-        q = Path(p).expanduser()
-        return str(q if q.is_absolute() else (base / q).resolve())
-
-    for entry in data.get("sources") or []:
-        if isinstance(entry, dict) and isinstance(entry.get("path"), str):
-            entry["path"] = resolve(entry["path"])
-    if isinstance(data.get("depth"), dict) and isinstance(data["depth"].get("model"), str):
-        data["depth"]["model"] = resolve(data["depth"]["model"])
+    resolve_paths(data, Path.cwd())  # only --set values can still be relative here
     try:
         return PipelineConfig.model_validate(data)
     except ValidationError as exc:
