@@ -59,10 +59,37 @@ def test_stride_anchors():
 def test_sliding_pairs_clamp_to_last():
     ts = np.arange(50) / 10.0
     pairs = sample(ts, sliding=True, k_frames=20)
-    assert len(pairs) == 50
-    assert list(pairs[0]) == [0, 20] and list(pairs[-1]) == [49, 49] and list(pairs[35]) == [35, 49]
+    assert len(pairs) == 49  # the last frame has no later frame to pair with
+    assert list(pairs[0]) == [0, 20] and list(pairs[-1]) == [48, 49] and list(pairs[35]) == [35, 49]
     pairs = sample(ts, sliding=True, k_seconds=1.0)
-    assert list(pairs[0]) == [0, 10] and list(pairs[45]) == [45, 49]
+    assert list(pairs[0]) == [0, 10] and list(pairs[45]) == [45, 49] and len(pairs) == 49
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"sliding": True, "k_frames": 20},
+        {"sliding": True, "k_seconds": 1.0},
+        {"sliding": True, "k_seconds": 0.01},  # under half a frame: still at least one frame
+        {"stride": 1, "k_frames": 3},
+        {"stride": 1},
+        {"per_episode": 500},
+        {"per_episode": 500, "k_seconds": 0.1},
+    ],
+)
+def test_no_pair_has_k_zero(kw):
+    """Issue 15: k_frames with stride/sliding produced (t, t) pairs at the clip's end."""
+    for ts in (np.arange(50) / 10.0, NTSC[:80], VFR[:80]):
+        try:
+            pairs = sample(ts, **kw)
+        except SourceError:
+            continue
+        assert np.all(pairs[:, 1] > pairs[:, 0]), kw
+
+
+def test_one_frame_sliding_episode_is_too_short():
+    with pytest.raises(SourceError, match="too short: 1 frames"):
+        sample(np.zeros(1), sliding=True, k_frames=2)
 
 
 def test_sliding_needs_a_single_k():
@@ -86,5 +113,19 @@ def test_too_short_episode_is_a_clear_error():
 
 
 def test_one_anchor_mode_only():
-    with pytest.raises(ValueError, match="choose one of per_episode, stride"):
+    with pytest.raises(ValueError, match="pairs.per_episode and pairs.stride conflict: choose one of"):
         PairsConfig(per_episode=2, stride=3)
+    # stride with sliding was accepted and, with k_frames, made (t, t) pairs (issue 15)
+    with pytest.raises(ValueError, match="pairs.stride and pairs.sliding conflict"):
+        PairsConfig(stride=2, sliding=True, k_frames=4)
+
+
+def test_conflicting_keys_are_named_in_a_pipeline(tmp_path):
+    from uniskill_data.config import load_pipeline
+    from uniskill_data.errors import ConfigError
+
+    src = {"kind": "video_folder", "path": str(tmp_path), "embodiment": "human"}
+    with pytest.raises(ConfigError, match=r"pairs\.stride and pairs\.sliding conflict"):
+        load_pipeline(data={"sources": [src], "pairs": {"stride": 2, "sliding": True, "k_frames": 4}})
+    with pytest.raises(ConfigError, match=r"sources\[0\]\.pairs.*pairs\.per_episode and pairs\.stride conflict"):
+        load_pipeline(data={"sources": [{**src, "pairs": {"per_episode": 2, "stride": 3}}]})

@@ -55,8 +55,9 @@ class PairsConfig(_Strict):
         chosen = [n for n in ("per_episode", "stride") if getattr(self, n) is not None] + (
             ["sliding"] if self.sliding else []
         )
-        if len(chosen) > 1 and not (self.sliding and chosen == ["stride", "sliding"]):
-            raise ValueError(f"choose one of per_episode, stride, sliding (got {', '.join(chosen)})")
+        if len(chosen) > 1:  # each one chooses the anchors: together they contradict
+            keys = " and ".join(f"pairs.{n}" for n in chosen)
+            raise ValueError(f"{keys} conflict: choose one of per_episode, stride, sliding")
         if self.sliding and self.k_frames is None and isinstance(self.k_seconds, tuple) and (
             self.k_seconds[0] != self.k_seconds[1]
         ):
