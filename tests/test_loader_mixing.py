@@ -50,6 +50,24 @@ def test_batches_mix_every_source(four_sources, workers):
     assert np.mean(mixed) >= 0.9, f"only {np.mean(mixed):.0%} of {len(batches)} batches hold every source: {batches}"
 
 
+def test_warns_once_when_the_layout_cannot_mix(tmp_path):
+    """Two sources written into one shard, read through a tiny buffer: said, not silent."""
+    import warnings
+
+    from tests.fixtures.videos import write_video
+
+    for name in ("a", "b"):
+        write_video(tmp_path / name / "0.mp4", 40, fps=20, size=(32, 32))
+    data = {"sources": [{"kind": "video_folder", "name": n, "path": str(tmp_path / n), "embodiment": n} for n in "ab"],
+            "pairs": {"per_episode": 16}, "frames": {"size": 16, "format": "png"}}
+    run_build(load_pipeline(data=data), tmp_path / "ds", workers=1, progress=False)
+    with pytest.warns(UserWarning, match=r"2 sources in 1 shard.*one source at a time.*shards\.max_bytes"):
+        PairDataset(tmp_path / "ds", shuffle_buffer=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PairDataset(tmp_path / "ds")  # a 1,000-pair buffer holds all 32 pairs: mixed, no warning
+
+
 @pytest.fixture(scope="module")
 def dense(tmp_path_factory):
     """20 episodes of dense pairs (180 each), two episodes a shard."""

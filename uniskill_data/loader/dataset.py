@@ -88,6 +88,7 @@ class PairDataset(IterableDataset):
         self.balance = balance
         self.spans = spans
         self.max_open_shards = max(1, max_open_shards)
+        self._warn_if_unmixed()
         if len(self.manifest.shards) > self.max_open_shards:
             warnings.warn(
                 f"PairDataset: {len(self.manifest.shards)} shards, {self.max_open_shards} open at a time: batches mix "
@@ -100,6 +101,23 @@ class PairDataset(IterableDataset):
         self._resume: dict | None = None
 
     # -- checks ------------------------------------------------------------------------------
+    def _warn_if_unmixed(self) -> None:
+        """Interleaving mixes shards, not the inside of one: with fewer shards than sources, a
+        shard holds its sources one after another, and a worker's batches only mix them if the
+        shuffle buffer spans a source's run."""
+        sources = [s.name for s in self.manifest.sources if s.pairs]
+        shards = self.manifest.shards
+        if not shards or len(shards) >= len(sources):
+            return
+        per_rank = max(s.pairs for s in shards) / self.world_size
+        if per_rank > self.shuffle_buffer:
+            warnings.warn(
+                f"PairDataset: {len(sources)} sources in {len(shards)} shard(s) of up to {int(per_rank)} pairs a rank, "
+                f"more than the shuffle buffer ({self.shuffle_buffer}): batches will hold one source at a time. "
+                "Rebuild with a smaller shards.max_bytes (at least one shard per source) or raise shuffle_buffer",
+                stacklevel=3,
+            )
+
     def _check_k_fits(self) -> None:
         """From the manifest's duration histograms: raise if no episode can give a pair as far
         apart as k_min, warn with counts if some cannot."""
