@@ -111,6 +111,10 @@ def test_bad_arguments(dataset, tmp_path):
         PairDataset(out, mode="sometimes")
     with pytest.raises(UniskillError, match="no manifest"):
         PairDataset(tmp_path)
+    with pytest.raises(UniskillError, match="balance must be 'drop', 'pad' or 'none'"):
+        PairDataset(out, balance="even")
+    with pytest.raises(UniskillError, match="k_seconds must satisfy 0 < min"):
+        PairDataset(out, mode="random", k_seconds=0)
 
 
 def test_random_mode_uses_each_sources_own_k(tmp_path):

@@ -9,6 +9,7 @@ import os
 import socket
 import time
 from datetime import timedelta
+from pathlib import Path
 
 import pytest
 
@@ -63,7 +64,6 @@ def _rank_main(rank: int, root: str, port: int, out: str) -> None:
     tail = [_keys(b) for b in resumed]
     counts = [None] * WORLD
     dist.all_gather_object(counts, len(reference))  # every rank reaches this: none ran out first
-    Path = __import__("pathlib").Path
     Path(out, f"rank{rank}.json").write_text(json.dumps({"reference": reference, "head": head, "tail": tail, "counts": counts}))
     dist.destroy_process_group()
 
