@@ -89,11 +89,12 @@ class PairDataset(IterableDataset):
         self.spans = spans
         self.max_open_shards = max(1, max_open_shards)
         self._warn_if_unmixed()
-        if len(self.manifest.shards) > self.max_open_shards:
+        if not shuffle and len(self.manifest.shards) > self.max_open_shards:
+            # Shuffled, a window of 64 shards is a random sample of them; in build order, it is
+            # the shards of one or two sources.
             warnings.warn(
-                f"PairDataset: {len(self.manifest.shards)} shards, {self.max_open_shards} open at a time: batches mix "
-                f"the sources of {self.max_open_shards} shards (in shuffled order) at a time; raise max_open_shards "
-                "for more mixing",
+                f"PairDataset(shuffle=False): {len(self.manifest.shards)} shards read {self.max_open_shards} at a time "
+                "in build order: batches hold the sources of neighbouring shards only; shuffle or raise max_open_shards",
                 stacklevel=2,
             )
         self.epoch = 0
