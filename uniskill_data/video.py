@@ -5,6 +5,7 @@ Shared by every source that reads video files (video_folder, ssv2, droid, lerobo
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -12,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uniskill_data.config import DEFAULT_MAX_PIXELS
 from uniskill_data.episode import Episode, fps_from_timestamps
+from uniskill_data.image_files import check_pixels
 from uniskill_data.errors import SourceError
 
 
@@ -114,15 +117,20 @@ def _check_not_truncated(container, ts: np.ndarray, fps: float, path: Path, epis
         )
 
 
-def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0) -> Iterator[np.ndarray]:
-    """Every frame as RGB uint8 (H, W, 3), in presentation order, in one sequential pass."""
+def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0,
+                  max_pixels: int = DEFAULT_MAX_PIXELS) -> Iterator[np.ndarray]:
+    """Every frame as RGB uint8 (H, W, 3), in presentation order, in one sequential pass. A
+    stream declaring more than ``max_pixels`` per frame is refused before decoding."""
     import av
 
     path = Path(path)
     container = _open(path, episode)
     try:
         stream = container.streams.video[stream_index]
+        check_pixels(stream.codec_context.width, stream.codec_context.height, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"  # frame + slice threads inside the decoder
+        # Build workers get a share of the cores (engines/worker_init.py); 0 = FFmpeg's one per core.
+        stream.codec_context.thread_count = int(os.environ.get("UNISKILL_DECODE_THREADS", "0"))
         n = 0
         try:
             for frame in container.decode(stream):
