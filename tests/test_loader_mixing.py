@@ -43,7 +43,7 @@ def test_batches_mix_every_source(four_sources, workers):
     share = {s.name: s.pairs / m.totals.pairs for s in m.sources}
     assert min(share.values()) >= 0.1
     ds = PairDataset(out, mode="random", seed=1, with_depth=False)
-    loader = DataLoader(ds, batch_size=32, num_workers=workers, multiprocessing_context="forkserver", timeout=120)
+    loader = DataLoader(ds, batch_size=32, num_workers=workers, timeout=120)  # fork: no threads to inherit here
     batches = [Counter(b["source"]) for b in loader]
     assert sum(map(sum, (b.values() for b in batches))) == m.totals.pairs
     mixed = [all(b[s] > 0 for s in share) for b in batches]
