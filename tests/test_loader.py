@@ -60,13 +60,14 @@ def test_fixed_mode_yields_every_built_pair_once(dataset):
     assert got == built_pairs(m, out)
 
 
+@pytest.mark.parametrize("reach", [64, 2], ids=["stripes", "ranges"])  # 10 shards: 2 gives shard ranges
 @pytest.mark.parametrize("workers", [1, 2, 3, 4])
 @pytest.mark.parametrize("world", [1, 2])
-def test_split_over_workers_and_ranks_no_duplicates_nothing_lost(dataset, workers, world):
+def test_split_over_workers_and_ranks_no_duplicates_nothing_lost(dataset, workers, world, reach):
     out, m = dataset
     seen = Counter()
     for rank in range(world):
-        ds = PairDataset(out, mode="fixed", rank=rank, world_size=world, shuffle_buffer=8)
+        ds = PairDataset(out, mode="fixed", rank=rank, world_size=world, shuffle_buffer=8, max_open_shards=reach)
         loader = DataLoader(ds, batch_size=None, num_workers=workers if workers > 1 else 0)
         seen.update(key(it) for it in loader)
     assert seen == built_pairs(m, out)

@@ -1,10 +1,10 @@
 """``PairDataset``: a torch IterableDataset of frame pairs read from built shards.
 
 Work is split by pair, not by shard (``plan.Split``): each consumer (rank x DataLoader worker)
-takes a stripe of every shard and interleaves its shards in a random order that keeps their
-proportions, so every batch mixes the sources in proportion to the data, whatever the number of
-shards, workers and ranks, and every rank yields the same number of pairs (``balance``).
-The price is that every consumer reads every shard (decoding only its own pairs' frames).
+takes a stripe of every shard (few shards) or a contiguous run of at least ``max_open_shards``
+shards in shuffled order (many shards), and interleaves its shards in a random order that keeps
+their proportions, so every batch mixes the sources in proportion to the data, and every rank
+yields the same number of pairs (``balance``).
 
 ``mode="fixed"`` replays the built pair list: every pair once per epoch. ``mode="random"``
 redraws every pair as the paper does, with the law of ``stages.pairs.draw_pairs``: k uniform in
@@ -166,12 +166,17 @@ class PairDataset(IterableDataset):
 
     def __len__(self) -> int:
         """Pairs this rank yields per epoch (all ranks yield the same unless balance="none")."""
-        return Split(self.rank, self.world_size, 0, 1, self.manifest.totals.pairs, self.balance).rank_count()
+        return self._split(0, 1).rank_count()
 
     def split(self) -> Split:
         info = get_worker_info()
-        wid, nworkers = (info.id, info.num_workers) if info is not None else (0, 1)
-        return Split(self.rank, self.world_size, wid, nworkers, self.manifest.totals.pairs, self.balance)
+        return self._split(*((info.id, info.num_workers) if info is not None else (0, 1)))
+
+    def _split(self, worker: int, workers: int) -> Split:
+        m = self.manifest
+        return Split(
+            self.rank, self.world_size, worker, workers, m.totals.pairs, self.balance, len(m.shards), self.max_open_shards
+        )
 
     def shard_order(self) -> list:
         shards = list(self.manifest.shards)
@@ -223,19 +228,15 @@ class PairDataset(IterableDataset):
     def _refs(self, split: Split) -> Iterator[PairRef | None]:
         shards = self.shard_order()
         starts = np.r_[0, np.cumsum([s.pairs for s in shards])]
-        for w0 in range(0, len(shards), self.max_open_shards):
-            streams, counts, names = [], [], []
-            for i in range(w0, min(w0 + self.max_open_shards, len(shards))):
-                own = split.own(int(starts[i]), shards[i].pairs)
-                if len(own):
-                    s = shards[i]
-                    streams.append(
-                        shard_refs(self.root / s.path, s.path, own, s.pairs, self._pairs_of, with_depth=self.with_depth)
-                    )
-                    counts.append(len(own))
-                    names.append(s.path)
+        mine = [(s, own) for s, start in zip(shards, starts) if len(own := split.own(int(start), s.pairs))]
+        for w0 in range(0, len(mine), self.max_open_shards):  # windows of this consumer's shards
+            window = mine[w0 : w0 + self.max_open_shards]
+            streams = [
+                shard_refs(self.root / s.path, s.path, own, s.pairs, self._pairs_of, with_depth=self.with_depth)
+                for s, own in window
+            ]
             rng = episode_rng(self.seed, self.epoch, "interleave", split.rank, split.worker, w0)
-            yield from interleave(streams, counts, names, rng)
+            yield from interleave(streams, [len(own) for _, own in window], [s.path for s, _ in window], rng)
 
     def _filled(self, refs: Iterator[PairRef | None], split: Split) -> Iterator[PairRef]:
         """Keep the planned count when an episode cannot give a pair for the requested k: each
