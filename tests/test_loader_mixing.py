@@ -193,3 +193,44 @@ def test_language_actions_and_state_keys(tmp_path):
     assert all(it["language"] == "" and "actions" not in it for it in human)
     batch = collate_pairs(robot[:2] + human[:2])
     assert batch["frame_t"].shape[0] == 4 and batch["actions"][2] is None and len(batch["language"]) == 4
+
+
+@pytest.mark.timeout(180)
+def test_buffer_holds_no_stored_episode_and_depth_only_when_asked(tmp_path, monkeypatch):
+    """Issue 9: the buffer kept whole stored episodes alive (every frame, and depth even with
+    with_depth=False). A real depth build (the tiny Depth-Anything checkpoint) read both ways."""
+    import gc
+    import weakref
+
+    import uniskill_data.loader.stream as stream
+    from tests.fixtures.videos import write_video
+    from tests.test_depth_stage import save_tiny_checkpoint
+
+    read = []
+
+    def tracked(*args, **kw):  # every episode the loader reads, watched without keeping it alive
+        for ep in stream_iter_shard(*args, **kw):
+            read.append(weakref.ref(ep))
+            yield ep
+
+    stream_iter_shard = stream.iter_shard
+    monkeypatch.setattr(stream, "iter_shard", tracked)
+
+    write_video(tmp_path / "in" / "a.mp4", 40, fps=20, size=(32, 32))
+    model = save_tiny_checkpoint(tmp_path / "model")
+    data = {"sources": [{"kind": "video_folder", "path": str(tmp_path / "in"), "embodiment": "human"}],
+            "pairs": {"per_episode": 6}, "frames": {"size": 16},
+            "depth": {"model": str(model), "resolution": 28, "batch_size": 8, "device": "cpu", "threads": 1}}
+    run_build(load_pipeline(data=data), tmp_path / "ds", workers=1, progress=False, depth_cache=tmp_path / "cache")
+    for with_depth in (False, True):
+        ds = PairDataset(tmp_path / "ds", mode="fixed", with_depth=with_depth)
+        split = ds.split()
+        refs = list(ds._shuffled(ds._filled(ds._refs(split), split), split))
+        gc.collect()
+        assert read and all(r() is None for r in read), "the buffered pairs keep a stored episode alive"
+        used = {i for r in refs for i in (r.t, r.j)}
+        ctx = refs[0].ctx
+        assert set(ctx.frames) == used and len(used) < 40  # only the paired frames, not all 40
+        assert set(ctx.depth) == (used if with_depth else set())
+        item = next(iter(ds))
+        assert ("depth_t" in item) == with_depth
