@@ -68,7 +68,7 @@ def partner_window(ts: np.ndarray, k_range: tuple[float, float]) -> tuple[np.nda
 
 
 def fitting_partners(
-    ts: np.ndarray, anchors: np.ndarray, ks: np.ndarray | float, k_range: tuple[float, float]
+    ts: np.ndarray, anchors: np.ndarray, ks: np.ndarray | float, k_range: tuple[float, float], half: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """For anchors t and draws k (broadcast together): the frame j nearest to ts[t] + k, and
     whether it fits: j > t, within half a frame interval of k and, for a range, with its offset
@@ -78,7 +78,8 @@ def fitting_partners(
     j = np.clip(np.searchsorted(ts, target), 1, max(n - 1, 1))
     earlier = j - 1
     j = np.where(np.abs(ts[earlier] - target) <= np.abs(ts[j] - target), earlier, j)
-    ok = (j > anchors) & (np.abs(ts[j] - target) <= half_interval(ts) + _EPS)
+    half = half_interval(ts) if half is None else half
+    ok = (j > anchors) & (np.abs(ts[j] - target) <= half + _EPS)
     if k_range[0] != k_range[1]:
         off = ts[j] - ts[anchors]
         ok &= (off >= k_range[0] - _EPS) & (off <= k_range[1] + _EPS)
@@ -107,18 +108,19 @@ def draw_pairs(
     todo = np.arange(count)
     ks = rng.uniform(k_range[0], k_range[1], size=count)
     all_anchors = np.arange(first, n)
+    half = half_interval(ts)
     for _ in range(_K_TRIES):
         # Anchor uniform given k: random tries first (vectorised), an exact scan for the rest.
         for _try in range(_ANCHOR_TRIES):
             if len(todo) == 0:
                 return out
             t = rng.integers(first, n, size=len(todo))
-            j, ok = fitting_partners(ts, t, ks[todo], k_range)
+            j, ok = fitting_partners(ts, t, ks[todo], k_range, half)
             out[todo[ok], 0], out[todo[ok], 1] = t[ok], j[ok]
             todo = todo[~ok]
         redraw = []
         for i in todo:
-            j, ok = fitting_partners(ts, all_anchors, ks[i], k_range)
+            j, ok = fitting_partners(ts, all_anchors, ks[i], k_range, half)
             if ok.any():
                 pick = int(rng.integers(int(ok.sum())))
                 out[i] = all_anchors[ok][pick], j[ok][pick]
