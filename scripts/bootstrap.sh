@@ -15,7 +15,9 @@ log() { printf '[bootstrap] %s\n' "$*" >&2; }
 # --- 1. Debian packages -------------------------------------------------------------------
 need_debs=()
 # ffmpeg: the shared FFmpeg libraries torchcodec (LeRobotDataset's video decoder) links against.
-for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 ffmpeg; do
+# chromium: the real browser the HTML-report and Rerun-viewer tests drive through playwright
+# (Debian's package: playwright's own browser download cannot work here and is never used).
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 ffmpeg chromium; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_debs+=("$pkg")
 done
 if [ ${#need_debs[@]} -gt 0 ]; then
