@@ -4,6 +4,7 @@ that names it (e.g. ``pairs.per_episod: unknown key``)."""
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -12,7 +13,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from uniskill_data.errors import ConfigError
 from uniskill_data.sources import SourceOptions, source_class
-from uniskill_data.stages.depth import DepthConfig
 
 
 class _Strict(BaseModel):
@@ -97,6 +97,49 @@ class ShardsConfig(_Strict):
     max_bytes: int = Field(
         default=256 * 1024 * 1024, ge=1024, description="Roll over to a new shard after this many bytes."
     )
+
+
+DEPTH_HF_REPO = "depth-anything/Depth-Anything-V2-Small-hf"
+
+
+class DepthConfig(BaseModel):
+    """Pipeline key ``depth:``. Without it, no depth is computed."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: Path = Field(description=f"Local directory with a transformers checkpoint of {DEPTH_HF_REPO}.")
+    resolution: int = Field(default=518, ge=14, le=2044, description="Model input size, a multiple of 14.")
+    batch_size: int = Field(default=8, ge=1, le=4096, description="Frames per forward pass (across episodes).")
+    device: str = Field(default="auto", description="auto (cuda if available, else cpu), cpu, cuda, cuda:N, mps.")
+    precision: Literal["auto", "fp32", "fp16", "bf16"] = Field(
+        default="auto", description="auto: fp16 on cuda, fp32 elsewhere."
+    )
+    store: Literal["png16"] = Field(default="png16", description="uint16 grey PNG of the [0, 1] value.")
+    threads: int | None = Field(
+        default=None, ge=1, le=1024,
+        description="CPU inference threads (default: all cores). Lower it when other processes share the "
+        "cores: torch's threads stall each other when oversubscribed.",
+    )
+
+    @field_validator("model", mode="before")
+    @classmethod
+    def _expand(cls, v: Any) -> Any:
+        return Path(v).expanduser() if isinstance(v, str | Path) else v
+
+    @field_validator("resolution")
+    @classmethod
+    def _multiple_of_14(cls, v: int) -> int:
+        if v % 14:
+            lo, hi = v // 14 * 14, (v // 14 + 1) * 14
+            raise ValueError(f"must be a multiple of 14 (the ViT patch size), got {v}; use {max(lo, 14)} or {hi}")
+        return v
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
+            raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
+        return v
 
 
 class PipelineConfig(_Strict):

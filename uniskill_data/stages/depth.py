@@ -24,12 +24,12 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from itertools import islice
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from uniskill_data.config import DEPTH_HF_REPO, DepthConfig  # the schema owns the options; re-exported here
 from uniskill_data.depth_cache import CachedDepth, CacheSpace, DepthCache, frame_key
 from uniskill_data.errors import MissingDependencyError, UniskillError
 from uniskill_data.shards.sample import EpisodeSample
@@ -44,7 +44,7 @@ PNG16_MAX = 65535
 PNG16_MAX_ERROR = 0.5 / PNG16_MAX  # = 1/131070, the worst rounding error of the stored value
 # Bump when the post-processing below changes: it is part of every cache key.
 NORMALISATION = "bilinear-minmax-v1"
-HF_REPO = "depth-anything/Depth-Anything-V2-Small-hf"
+HF_REPO = DEPTH_HF_REPO
 FLAT_RELATIVE_SPAN = 1e-5  # a frame whose prediction varies less than this (relative) is flat
 WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin")
 _FINGERPRINTED = re.compile(r"(config\.json|preprocessor_config\.json|.*\.safetensors|.*\.safetensors\.index\.json|.*\.bin)")
@@ -56,46 +56,6 @@ class DepthModelError(UniskillError):
 
 class DepthError(UniskillError):
     """The depth stage cannot process a sample; the message names the sample and frame."""
-
-
-class DepthConfig(BaseModel):
-    """Pipeline key ``depth:``. Without it, no depth is computed."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    model: Path = Field(description=f"Local directory with a transformers checkpoint of {HF_REPO}.")
-    resolution: int = Field(default=518, ge=14, le=2044, description="Model input size, a multiple of 14.")
-    batch_size: int = Field(default=8, ge=1, le=4096, description="Frames per forward pass (across episodes).")
-    device: str = Field(default="auto", description="auto (cuda if available, else cpu), cpu, cuda, cuda:N, mps.")
-    precision: Literal["auto", "fp32", "fp16", "bf16"] = Field(
-        default="auto", description="auto: fp16 on cuda, fp32 elsewhere."
-    )
-    store: Literal["png16"] = Field(default="png16", description="uint16 grey PNG of the [0, 1] value.")
-    threads: int | None = Field(
-        default=None, ge=1, le=1024,
-        description="CPU inference threads (default: all cores). Lower it when other processes share the "
-        "cores: torch's threads stall each other when oversubscribed.",
-    )
-
-    @field_validator("model", mode="before")
-    @classmethod
-    def _expand(cls, v: Any) -> Any:
-        return Path(v).expanduser() if isinstance(v, str | Path) else v
-
-    @field_validator("resolution")
-    @classmethod
-    def _multiple_of_14(cls, v: int) -> int:
-        if v % 14:
-            lo, hi = v // 14 * 14, (v // 14 + 1) * 14
-            raise ValueError(f"must be a multiple of 14 (the ViT patch size), got {v}; use {max(lo, 14)} or {hi}")
-        return v
-
-    @field_validator("device")
-    @classmethod
-    def _device(cls, v: str) -> str:
-        if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
-            raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
-        return v
 
 
 # --- storage -----------------------------------------------------------------------------------
