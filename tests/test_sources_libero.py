@@ -1,4 +1,5 @@
-"""libero: LIBERO task HDF5 files, frames stored rotated 180 degrees and emitted upright."""
+"""libero: LIBERO task HDF5 files, frames stored with OpenGL's bottom-up rows and emitted upright
+(rows flipped, never mirrored). The real-render check is tests/test_libero_render.py."""
 
 from __future__ import annotations
 
@@ -43,11 +44,11 @@ def test_demos_in_numeric_order_upright_frames(dataset):
         np.testing.assert_allclose(ep.timestamps, np.arange(ep.num_frames) / 20.0)
         frames = list(ep.iter_frames())
         assert [read_index(f) for f in frames] == list(range(ep.num_frames))
-        assert {marker_corner(f) for f in frames} == {"top-left"}  # stored bottom-right, emitted upright
+        assert {marker_corner(f) for f in frames} == {"top-left"}  # stored bottom-left, emitted upright
         assert all(f.flags["C_CONTIGUOUS"] and f.shape == (128, 128, 3) for f in frames)
         with h5py.File(ref.path) as f:
             demo = f[f"data/{ep.extra['demo']}"]
-            assert marker_corner(demo["obs/agentview_rgb"][0]) == "bottom-right"
+            assert marker_corner(demo["obs/agentview_rgb"][0]) == "bottom-left"
             np.testing.assert_array_equal(ep.actions, demo["actions"][()])
             np.testing.assert_array_equal(ep.state, np.c_[demo["obs/ee_states"][()], demo["obs/gripper_states"][()]])
         assert ep.actions.shape == (ep.num_frames, 7) and ep.state.shape == (ep.num_frames, 8)
@@ -70,14 +71,34 @@ def test_opencv_convention_is_emitted_as_stored(tmp_path, dataset):
     with h5py.File(path, "a") as f:
         f["data"].attrs["macros_image_convention"] = "opencv"
     ep = source(path).open_episode(next(iter(source(path).list_episodes())))
-    assert marker_corner(next(ep.iter_frames())) == "bottom-right"  # the file said it was upright already
+    assert marker_corner(next(ep.iter_frames())) == "bottom-left"  # the file said it was upright already
+    assert ep.extra["stored_rows_flipped"] is False
+    mirrored = source(path, orientation="rot180").open_episode(next(iter(source(path).list_episodes())))
+    assert marker_corner(next(mirrored.iter_frames())) == "bottom-right"
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 64])
+def test_rot180_is_openvlas_mirrored_convention(dataset, chunk):
+    """orientation: rot180 = the stored OpenGL frame rotated 180 degrees = upright mirrored
+    left-right, frame order kept whatever the chunking."""
+    root, _ = dataset
+    refs = list(source(root).list_episodes())[:2]
+    for ref in refs:
+        upright = list(source(root).open_episode(ref).iter_frames())
+        ep = source(root, orientation="rot180", chunk_frames=chunk).open_episode(ref)
+        frames = list(ep.iter_frames())
+        assert [read_index(f[:, ::-1]) for f in frames] == list(range(ep.num_frames))
+        assert {marker_corner(f) for f in frames} == {"top-right"}
+        np.testing.assert_array_equal(np.stack(frames), np.stack(upright)[:, :, ::-1])
+        assert all(f.flags["C_CONTIGUOUS"] for f in frames)
+        assert ep.extra["orientation"] == "rot180" and ep.extra["stored_rows_flipped"] is True
 
 
 def test_config_errors_name_the_key(dataset):
     root, _ = dataset
     base = {"kind": "libero", "path": str(root), "embodiment": "franka"}
     for entry, key in (({"cameras": ["wrist"]}, "cameras"), ({"chunk_frames": 0}, "chunk_frames"),
-                       ({"flip": True}, "flip")):
+                       ({"flip": True}, "flip"), ({"orientation": "flipud"}, "orientation")):
         with pytest.raises(ConfigError, match=key):
             load_pipeline(data={"sources": [{**base, **entry}]})
 

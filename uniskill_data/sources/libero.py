@@ -13,9 +13,13 @@ One episode per (demo, camera), id ``<file relative to root>/demo_<i>/<camera>``
 order (demo_2 before demo_10). Cameras ``agentview`` (default) and ``eye_in_hand``. 20 Hz;
 timestamps are step / 20 (LIBERO stores no time).
 
-Images: robosuite renders with OpenGL's bottom-left origin, so LIBERO stores frames rotated 180
-degrees (``macros_image_convention: opengl``). They are emitted upright (both axes flipped); a
-file that says ``opencv`` is emitted as stored.
+Images: a MuJoCo offscreen render read with glReadPixels has its rows bottom-up, and that is its
+only flip (robosuite's own opengl -> opencv conversion is ``im[::-1]``). LIBERO stores frames that
+way (``macros_image_convention: opengl``), so they are emitted with their rows flipped, nothing
+else; a file that says ``opencv`` is emitted as stored. ``orientation: rot180`` instead emits the
+upright frame mirrored left-right, i.e. the stored OpenGL frame rotated 180 degrees: OpenVLA's
+(and lerobot's LIBERO port's) convention, for users who must match data already made that way.
+A 180-degree rotation is *not* upright: it puts the robot on the wrong side of the scene.
 
 Frames are read straight from HDF5 in chunks of ``chunk_frames``, never a whole demo or file at a
 time. Actions are ``actions``; state is the ``obs/<key>`` datasets of ``state_keys`` concatenated
@@ -30,6 +34,7 @@ import re
 from collections import OrderedDict
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -53,6 +58,11 @@ class LiberoOptions(SourceOptions):
         description="obs/<key> datasets concatenated (in order) into Episode.state.",
     )
     chunk_frames: int = Field(default=64, ge=1, description="Frames read from HDF5 per read call.")
+    orientation: Literal["upright", "rot180"] = Field(
+        default="upright",
+        description="upright: as the camera saw it (OpenGL rows flipped). rot180: upright mirrored "
+        "left-right, OpenVLA's convention (the stored OpenGL frame rotated 180 degrees).",
+    )
 
 
 OPEN_FILES = 4
@@ -209,11 +219,12 @@ class LiberoSource(Source):
         extra = {
             "demo": demo,
             **{k: v for k, v in task.items() if k != "language"},
-            "stored_rotated_180": convention == "opengl",
+            "stored_rows_flipped": convention == "opengl",
+            "orientation": self.options.orientation,
             "first_done": int(np.argmax(dones > 0)) if dones is not None and (dones > 0).any() else None,
         }
         dataset = f"{group}/{image_key}"
-        chunk, flip = self.options.chunk_frames, convention == "opengl"
+        chunk, flip = self.options.chunk_frames, _FLIPS[(convention, self.options.orientation)]
         return Episode(
             id=key,
             source=self.label,
@@ -230,7 +241,13 @@ class LiberoSource(Source):
         )
 
 
-def _read_frames(f, path: Path, dataset: str, steps: int, chunk: int, flip: bool, episode: str) -> Iterator[np.ndarray]:
+# cv2.flip code per (stored convention, wanted orientation); None = emit as stored.
+# OpenGL rows are bottom-up: flip rows (0) for upright, both axes (-1) for OpenVLA's rot180.
+_FLIPS = {("opengl", "upright"): 0, ("opengl", "rot180"): -1, ("opencv", "upright"): None, ("opencv", "rot180"): 1}
+
+
+def _read_frames(f, path: Path, dataset: str, steps: int, chunk: int, flip: int | None,
+                 episode: str) -> Iterator[np.ndarray]:
     import cv2
 
     ds = f[dataset]
@@ -242,13 +259,14 @@ def _read_frames(f, path: Path, dataset: str, steps: int, chunk: int, flip: bool
         except OSError as exc:
             raise SourceError(f"reading frames {start}.. failed (truncated?): {exc}", path=str(path),
                               episode=episode) from None
-        if flip:
-            # Rotate 180 degrees (robosuite's OpenGL bottom-left origin -> upright) in one
-            # in-place cv2 call: flipping the stacked (n*H, W) image both ways flips every
-            # frame and reverses their order, which the [::-1] view undoes.
+        if flip is not None:
+            # One in-place cv2 call over the stacked (n*H, W) image. Flipping its rows flips every
+            # frame's rows and also reverses the frames' order, which the [::-1] view undoes;
+            # flipping only columns (code 1) keeps the order.
             stacked = block.reshape(n * shape[0], *shape[1:])
-            cv2.flip(stacked, -1, dst=stacked)
-            block = block[::-1]
+            cv2.flip(stacked, flip, dst=stacked)
+            if flip != 1:
+                block = block[::-1]
         yield from block
 
 
