@@ -12,6 +12,9 @@ from uniskill_data.errors import SourceError
 
 # Frames are RGB uint8 arrays of shape (H, W, 3), in presentation order.
 FrameIter = Iterator[np.ndarray]
+# The size a consumer will resize each frame to: displayed (h, w) -> (h, w). A decoder that can
+# scale on the way out (libswscale) is handed it, so no full-resolution RGB frame is made.
+SizePlan = Callable[[int, int], tuple[int, int]]
 
 
 @dataclass
@@ -27,6 +30,10 @@ class Episode:
     lazily and in order in a single sequential pass; it must yield exactly ``num_frames`` frames.
     ``source_indices`` maps stored frame i to its index in the stream as recorded (identity by
     default), so a source that drops frames still reports true source indices.
+
+    ``scaled_frames``, when a source sets it, is ``frames`` with a ``SizePlan``: the decoder
+    scales every frame to the plan's size itself (cheaper and sharper than resizing full-size
+    RGB afterwards). Consumers ask for it through ``iter_frames(resize_to=...)``.
     """
 
     id: str
@@ -42,6 +49,7 @@ class Episode:
     state: np.ndarray | None = None
     source_indices: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    scaled_frames: Callable[[SizePlan], FrameIter] | None = None
 
     def __post_init__(self) -> None:
         ts = np.asarray(self.timestamps, dtype=np.float64)
@@ -85,10 +93,13 @@ class Episode:
     def duration(self) -> float:
         return float(self.timestamps[-1] - self.timestamps[0]) if self.num_frames else 0.0
 
-    def iter_frames(self) -> FrameIter:
-        """Frames in order; raises SourceError if the source yields a different count."""
+    def iter_frames(self, resize_to: SizePlan | None = None) -> FrameIter:
+        """Frames in order; raises SourceError if the source yields a different count. With
+        ``resize_to``, a source that can scale in its decoder yields frames of that size; the
+        others yield them as stored, so the caller still resizes whatever does not match."""
         n = 0
-        for frame in self.frames():
+        frames = self.scaled_frames(resize_to) if resize_to is not None and self.scaled_frames else self.frames()
+        for frame in frames:
             if n >= self.num_frames:
                 raise SourceError(
                     f"decoder yielded more frames than the {self.num_frames} timestamps",

@@ -1,6 +1,12 @@
 """Video I/O with PyAV: container timestamps without decoding, and one sequential decode pass.
 
 Shared by every source that reads video files (video_folder, ssv2, droid, lerobot, ...).
+
+Frames come out as a player shows them: the stream's display matrix (rotation side data, how
+phones store portrait video) is applied to every frame. Given a ``SizePlan`` the decoder also
+scales each frame with libswscale on its way from YUV to RGB, so a 720p frame never exists as
+full-size RGB when 256x256 is wanted: 5x cheaper than ``cv2.resize(INTER_AREA)`` on the RGB
+frame, and closer to a float reference (full chroma interpolation, see bench/build_throughput.py).
 """
 
 from __future__ import annotations
@@ -12,8 +18,75 @@ from pathlib import Path
 
 import numpy as np
 
-from uniskill_data.episode import Episode, fps_from_timestamps
+from uniskill_data.episode import Episode, SizePlan, fps_from_timestamps
 from uniskill_data.errors import SourceError
+
+# libswscale flags: area averaging when shrinking (no aliasing), bicubic when enlarging;
+# accurate rounding, and chroma interpolated to the output size rather than to the luma grid
+# first (without full_chroma_int swscale's area result is 2-3 dB below cv2's, with it 6-9 dB above).
+SHRINK_FLAGS = "area+accurate_rnd+full_chroma_int"
+ENLARGE_FLAGS = "bicubic+accurate_rnd+full_chroma_int"
+MAX_PROBE_DECODE = 64  # packets fed to the decoder to find the first frame's rotation
+
+
+def quarter_turns(display_rotation: float) -> int:
+    """Counterclockwise quarter turns (for ``np.rot90``) that show a frame upright, from its
+    display matrix angle (FFmpeg's ``av_display_rotation_get``, degrees counterclockwise, which
+    PyAV gives as ``frame.rotation``). Like FFmpeg's autorotate, an angle more than a degree off
+    a right angle is not applied."""
+    turns = round(display_rotation / 90.0)
+    if abs(display_rotation - 90.0 * turns) > 1.0:
+        return 0
+    return turns % 4
+
+
+def clockwise_degrees(display_rotation: float) -> int:
+    """What a player does to the decoded picture: 0, 90, 180 or 270 degrees clockwise."""
+    return (4 - quarter_turns(display_rotation)) % 4 * 90
+
+
+class RGBFrames:
+    """``av.VideoFrame`` -> upright RGB uint8, scaled by libswscale when a plan asks.
+
+    Rotation is applied to the displayed geometry first: the plan sees the frame as a player
+    shows it (a portrait phone video is taller than wide), the decoder scales the coded picture
+    to the matching size, and the small result is turned with ``np.rot90`` (exact, cheap)."""
+
+    def __init__(self, resize_to: SizePlan | None = None):
+        self.resize_to = resize_to
+        self._graph = None
+        self._graph_key: tuple | None = None
+
+    def __call__(self, frame) -> np.ndarray:
+        turns = quarter_turns(frame.rotation)
+        ch, cw = frame.height, frame.width
+        dh, dw = (cw, ch) if turns % 2 else (ch, cw)
+        th, tw = self.resize_to(dh, dw) if self.resize_to is not None else (dh, dw)
+        if (th, tw) == (dh, dw):
+            rgb = frame.to_ndarray(format="rgb24")
+        else:
+            rgb = self._scale(frame, *((tw, th) if turns % 2 else (th, tw)))
+        return np.ascontiguousarray(np.rot90(rgb, turns)) if turns else rgb
+
+    def _scale(self, frame, h: int, w: int) -> np.ndarray:
+        import av.filter
+
+        key = (frame.width, frame.height, frame.format.name, w, h)
+        if key != self._graph_key:  # one graph per stream geometry, reused frame after frame
+            flags = SHRINK_FLAGS if w * h < frame.width * frame.height else ENLARGE_FLAGS
+            graph = av.filter.Graph()
+            src = graph.add_buffer(width=frame.width, height=frame.height, format=frame.format.name,
+                                   time_base=frame.time_base or Fraction(1, 1000))
+            scale = graph.add("scale", f"{w}:{h}:flags={flags}")
+            rgb = graph.add("format", "rgb24")
+            sink = graph.add("buffersink")
+            src.link_to(scale)
+            scale.link_to(rgb)
+            rgb.link_to(sink)
+            graph.configure()
+            self._graph, self._graph_key = graph, key
+        self._graph.push(frame)
+        return self._graph.pull().to_ndarray()
 
 
 @dataclass(frozen=True)
@@ -22,8 +95,9 @@ class VideoTiming:
     pts: np.ndarray  # raw presentation timestamps in time_base units
     fps: float
     codec: str
-    width: int
+    width: int  # as displayed (after rotation)
     height: int
+    rotation: int = 0  # degrees clockwise a player turns the decoded picture (display matrix)
 
 
 def _open(path: Path, episode: str | None):
@@ -53,8 +127,15 @@ def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_ind
         stream = container.streams.video[stream_index]
         tb = stream.time_base or Fraction(1, 1)
         pts = []
+        display_rotation = None
         try:
             for packet in container.demux(stream):
+                if display_rotation is None and len(pts) < MAX_PROBE_DECODE:
+                    # The display matrix is stream side data that PyAV 15 exposes only on decoded
+                    # frames: decode until the first frame comes out (one keyframe, a few ms).
+                    for frame in packet.decode():
+                        display_rotation = frame.rotation
+                        break
                 if packet.size == 0:  # the flush packet at the end carries no frame
                     continue
                 if packet.is_discard:
@@ -86,13 +167,16 @@ def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_ind
         else:
             fps = median_fps
         _check_not_truncated(container, ts, fps, path, episode)
+        rotation = clockwise_degrees(display_rotation or 0.0)
+        w, h = stream.codec_context.width, stream.codec_context.height
         return VideoTiming(
             timestamps=ts,
             pts=pts_arr,
             fps=fps,
             codec=stream.codec_context.name,
-            width=stream.codec_context.width,
-            height=stream.codec_context.height,
+            width=h if rotation in (90, 270) else w,
+            height=w if rotation in (90, 270) else h,
+            rotation=rotation,
         )
     finally:
         container.close()
@@ -114,19 +198,23 @@ def _check_not_truncated(container, ts: np.ndarray, fps: float, path: Path, epis
         )
 
 
-def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0) -> Iterator[np.ndarray]:
-    """Every frame as RGB uint8 (H, W, 3), in presentation order, in one sequential pass."""
+def decode_frames(
+    path: str | Path, *, episode: str | None = None, stream_index: int = 0, resize_to: SizePlan | None = None
+) -> Iterator[np.ndarray]:
+    """Every frame as upright RGB uint8 (H, W, 3), in presentation order, in one sequential pass;
+    scaled in the decoder to ``resize_to``'s size when given."""
     import av
 
     path = Path(path)
     container = _open(path, episode)
+    to_rgb = RGBFrames(resize_to)
     try:
         stream = container.streams.video[stream_index]
         stream.thread_type = "AUTO"  # frame + slice threads inside the decoder
         n = 0
         try:
             for frame in container.decode(stream):
-                yield frame.to_ndarray(format="rgb24")
+                yield to_rgb(frame)
                 n += 1
         except av.error.FFmpegError as exc:
             raise SourceError(f"decode failed after {n} frames: {exc}", path=str(path), episode=episode) from None
@@ -139,7 +227,8 @@ def video_episode(
     language: str | None = None, extra: dict | None = None,
 ) -> Episode:
     """An Episode for one video file: container timestamps now, frames decoded lazily in one
-    pass. ``extra`` is added to the codec and size the probe found."""
+    pass (and scaled in the decoder when the consumer gives a size). ``extra`` is added to the
+    codec, the displayed size and the rotation the probe found."""
     path = Path(path)
     timing = probe_timestamps(path, episode=id)
     return Episode(
@@ -150,7 +239,9 @@ def video_episode(
         fps=timing.fps,
         timestamps=timing.timestamps,
         frames=lambda: decode_frames(path, episode=id),
+        scaled_frames=lambda plan: decode_frames(path, episode=id, resize_to=plan),
         path=str(path),
         language=language,
-        extra={"codec": timing.codec, "width": timing.width, "height": timing.height, **(extra or {})},
+        extra={"codec": timing.codec, "width": timing.width, "height": timing.height, "rotation": timing.rotation,
+               **(extra or {})},
     )

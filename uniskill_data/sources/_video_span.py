@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uniskill_data.episode import SizePlan
 from uniskill_data.errors import SourceError
+from uniskill_data.video import RGBFrames
 
 
 def decode_span(
@@ -25,6 +27,7 @@ def decode_span(
     span_end_s: float,
     tolerance_s: float,
     episode: str,
+    resize_to: SizePlan | None = None,
 ) -> Iterator[np.ndarray]:
     """RGB frames whose times (seconds from the stream start) match ``expected_s`` one to one.
 
@@ -46,6 +49,7 @@ def decode_span(
             raise SourceError("container has no video stream", path=str(path), episode=episode)
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
+        to_rgb = RGBFrames(resize_to)
         tb = float(stream.time_base)
         start_pts = stream.start_time or 0
         first = float(expected_s[0])
@@ -82,7 +86,7 @@ def decode_span(
                         path=str(path),
                         episode=episode,
                     )
-                yield frame.to_ndarray(format="rgb24")
+                yield to_rgb(frame)
                 n += 1
         except av.error.FFmpegError as exc:
             raise SourceError(f"decode failed after {n} frames: {exc}", path=str(path), episode=episode) from None

@@ -199,6 +199,7 @@ class DroidSource(Source):
             fps=FPS,
             timestamps=timestamps,
             frames=lambda: decode_frames(mp4, episode=ref.key),
+            scaled_frames=lambda plan: decode_frames(mp4, episode=ref.key, resize_to=plan),
             path=str(mp4),
             language=language,
             actions=actions,

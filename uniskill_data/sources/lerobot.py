@@ -420,6 +420,8 @@ class LeRobotSource(Source):
             fps=ds.fps,
             timestamps=ts - ts[0],
             frames=lambda: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol, episode=eid),
+            scaled_frames=lambda plan: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol, episode=eid,
+                                                   resize_to=plan),
             path=str(video),
             language="; ".join(tasks) if tasks else None,
             actions=rows.get(ACTION_KEY),

@@ -42,7 +42,8 @@ class EncodeEpisode:
         transform = FrameTransform(self.frames.size, self.frames.aspect)
         fmt, quality = self.frames.format, self.frames.quality
         blobs = []
-        for frame in episode.iter_frames():
+        # Video sources scale in their decoder to the transform's plan; the rest arrive as stored.
+        for frame in episode.iter_frames(resize_to=transform.scaled_shape):
             if frame.dtype != np.uint8 or frame.ndim not in (2, 3):
                 raise SourceError(
                     f"frame {len(blobs)} is {frame.dtype} {frame.shape}; sources must yield uint8 RGB",

@@ -23,30 +23,43 @@ class FrameTransform:
     squash: resize both sides (aspect ratio changes; what the official UniSkill code does).
     center_crop: scale the short side to ``size``, crop the centre of the long side.
     pad: scale the long side to ``size``, letterbox the rest with black.
+
+    Either way the whole frame is first scaled to ``scaled_shape(h, w)``, then cropped or padded.
+    A video decoder given ``scaled_shape`` as its plan does that scaling itself (libswscale);
+    a frame that arrives already at that size is only cropped or padded here.
     """
 
     size: int = 256
     aspect: Aspect = "squash"
+
+    def scaled_shape(self, h: int, w: int) -> tuple[int, int]:
+        """(h, w) the whole (h, w) frame is scaled to before the crop or pad. Idempotent: a
+        frame of the returned shape maps to itself, so a pre-scaled frame is not resized again."""
+        s = self.size
+        if self.aspect == "squash":
+            return s, s
+        if self.aspect == "center_crop":
+            scale = s / min(h, w)
+            return max(s, round(h * scale)), max(s, round(w * scale))
+        scale = s / max(h, w)
+        return max(1, min(s, round(h * scale))), max(1, min(s, round(w * scale)))
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         if frame.ndim == 2:
             frame = np.repeat(frame[:, :, None], 3, axis=2)
         h, w = frame.shape[:2]
         s = self.size
+        nh, nw = self.scaled_shape(h, w)
+        out = _resize(frame, nw, nh)
         if self.aspect == "squash":
-            return _resize(frame, s, s)
+            return out
         if self.aspect == "center_crop":
-            scale = s / min(h, w)
-            nh, nw = max(s, round(h * scale)), max(s, round(w * scale))
-            out = _resize(frame, nw, nh)
             y, x = (nh - s) // 2, (nw - s) // 2
             return np.ascontiguousarray(out[y : y + s, x : x + s])
-        scale = s / max(h, w)
-        nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
-        out = np.zeros((s, s, 3), dtype=np.uint8)
+        padded = np.zeros((s, s, 3), dtype=np.uint8)
         y, x = (s - nh) // 2, (s - nw) // 2
-        out[y : y + nh, x : x + nw] = _resize(frame, nw, nh)
-        return out
+        padded[y : y + nh, x : x + nw] = out
+        return padded
 
 
 def _resize(frame: np.ndarray, w: int, h: int) -> np.ndarray:
