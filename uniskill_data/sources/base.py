@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import importlib
 import re
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from uniskill_data.episode import Episode
 from uniskill_data.errors import MissingDependencyError
@@ -36,7 +36,11 @@ class SourceOptions(BaseModel):
 
     kind: str
     path: str = Field(description="Root directory or file of the dataset as released.")
-    embodiment: str = Field(description="Who acts in the video: e.g. human, franka, widowx.")
+    embodiment: str | None = Field(
+        default=None, validate_default=True,
+        description="Who acts in the video: e.g. human, franka, widowx. Defaults to the format's own where "
+        "the format fixes it (ssv2, h2o: human; droid, libero: franka; bridge: widowx); required otherwise.",
+    )
     name: str | None = Field(default=None, description="Label in manifests; defaults to kind.")
     cameras: list[str] | None = Field(default=None, description="Cameras to read; None = the format's default.")
     max_episodes: int | None = Field(default=None, ge=1, description="Read at most this many episodes (debugging).")
@@ -48,6 +52,33 @@ class SourceOptions(BaseModel):
     # then checked against it, and the error lists what the format has.
     camera_pattern: ClassVar[str | None] = None
     camera_help: ClassVar[str] = ""
+    # The embodiment every dataset of the format has (SSv2 is always human hands, DROID always a
+    # Franka); None where it varies per dataset, which makes `embodiment:` required.
+    default_embodiment: ClassVar[str | None] = None
+
+    @classmethod
+    def embodiment_from_dataset(cls, path: str | None) -> tuple[str | None, str]:
+        """(embodiment the dataset itself declares, or None; why none, for the error). Formats
+        whose metadata names the robot (LeRobot's ``robot_type``) override this."""
+        return None, ""
+
+    @field_validator("embodiment")
+    @classmethod
+    def _embodiment_default(cls, v: str | None, info: ValidationInfo) -> str:
+        if v is not None:
+            if not str(v).strip():
+                raise ValueError("must not be empty")
+            return v
+        if cls.default_embodiment is not None:
+            return cls.default_embodiment
+        found, why = cls.embodiment_from_dataset(info.data.get("path"))
+        if found:
+            return found
+        kind = info.data.get("kind") or cls.model_fields["kind"].default
+        raise ValueError(
+            f"required for `{kind}` sources{f' ({why})' if why else ''}: say who acts in the video, "
+            "e.g. embodiment: human, franka, widowx"
+        )
 
     @field_validator("cameras")
     @classmethod

@@ -48,6 +48,7 @@ IMAGE = re.compile(r"^im_(\d+)\.jpg$")
 
 class BridgeOptions(SourceOptions):
     kind: str = "bridge"
+    default_embodiment = "widowx"  # every bridge dataset; `embodiment:` overrides
     camera_pattern = r"images\d+"
     camera_help = "images0, images1, ..."
     state_key: str | None = Field(default="state", description="obs_dict.pkl key for Episode.state (None: no state).")

@@ -53,6 +53,7 @@ OUTCOMES = ("success", "failure")
 
 class DroidOptions(SourceOptions):
     kind: str = "droid"
+    default_embodiment = "franka"  # every droid dataset; `embodiment:` overrides
     camera_pattern = r"wrist|ext1|ext2"
     camera_help = "wrist, ext1, ext2"
     success_only: bool = Field(default=True, description="Read only <LAB>/success/ (as the official code does).")

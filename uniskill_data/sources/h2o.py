@@ -54,6 +54,7 @@ ACTION_NAMES = {
 
 class H2OOptions(SourceOptions):
     kind: str = "h2o"
+    default_embodiment = "human"  # every h2o dataset; `embodiment:` overrides
     camera_pattern = r"cam[0-4]"
     camera_help = "cam0 ... cam4 (cam4 is egocentric)"
     segments: Literal["train", "val", "test"] | None = Field(

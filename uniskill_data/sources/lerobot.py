@@ -62,6 +62,18 @@ class LeRobotOptions(SourceOptions):
         default=1e-4, gt=0, description="Allowed gap between a video frame's time and the parquet timestamp."
     )
 
+    @classmethod
+    def embodiment_from_dataset(cls, path: str | None) -> tuple[str | None, str]:
+        """``robot_type`` from ``meta/info.json``: LeRobot datasets name their robot there."""
+        info = Path(path or ".").expanduser() / "meta" / "info.json"
+        try:
+            robot = json.loads(info.read_text()).get("robot_type")
+        except (OSError, ValueError, AttributeError):
+            return None, f"no readable {info} to take robot_type from"
+        if isinstance(robot, str) and robot.strip() and robot.strip().lower() not in ("unknown", "none", "null"):
+            return robot.strip(), ""
+        return None, f"{info} has no robot_type"
+
 
 @dataclass(frozen=True)
 class _EpisodeMeta:

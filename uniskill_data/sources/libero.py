@@ -51,6 +51,7 @@ SUFFIXES = (".hdf5", ".h5")
 
 class LiberoOptions(SourceOptions):
     kind: str = "libero"
+    default_embodiment = "franka"  # every libero dataset; `embodiment:` overrides
     camera_pattern = r"agentview|eye_in_hand"
     camera_help = "agentview, eye_in_hand"
     state_keys: list[str] = Field(

@@ -46,6 +46,7 @@ def template_key(template: str) -> str:
 
 class SSv2Options(SourceOptions):
     kind: str = "ssv2"
+    default_embodiment = "human"  # every ssv2 dataset; `embodiment:` overrides
     split: Literal["train", "validation", "test"] = Field(default="train", description="Which label file to read.")
     videos_dir: str = Field(
         default="20bn-something-something-v2",
