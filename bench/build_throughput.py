@@ -1,17 +1,31 @@
 """Build throughput against its baselines, all measured in this one run on the same videos.
 
-    (a) decode floor    PyAV sequential decode + RGB conversion + resize to 256, one process
+Per set of 720p clips (textured and moving; low-texture: a static scene with one small moving
+object, like robot lab footage; the DROID fixture at 1280x720 read through the droid source):
+
+    (a) decode floor    PyAV sequential decode, scaled to 256 RGB by libswscale, one process
+    (a') old floor      PyAV decode to full-size RGB + cv2.resize(INTER_AREA), as the old build did
+    (c) our build       `uniskill-data build`, 1 worker: new (decoder-side scaling) and old (cv2
+                        resize of full-size RGB), and all cores
+    PSNR                of the stored-size frames (before JPEG) of the new and the old resize
+                        against a float reference (area average of the decoded planes in float64)
+
+Once, on the textured set:
+
     (b) paper loader    reopen + seek + decode per pair, as the official UniSkill loader does
-    (c) our build       `uniskill-data build` with 1 worker and with all cores
-    (d) our loader      PairDataset over the built shards, one process, vs a bare 2x JPEG decode
+    (d) our loader      PairDataset over the built shards, one process, vs a bare 2x JPEG decode,
+                        beside LeRobotDataset (torchcodec and pyav) over the same clips converted
+                        to LeRobot v3 at the stored size by LeRobotDataset's own writer
     (e) peak memory     of a 1-worker build of N and 4N episodes (must not grow with N)
 
 Usage: .venv/bin/python bench/build_throughput.py [--videos 6] [--frames 150] [--height 720]
+           [--sets textured lowtex droid] [--repeats 2] [--no-lerobot]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -53,7 +67,44 @@ def make_videos(root: Path, n: int, frames: int, h: int, noise_amp: int = 12) ->
     return paths
 
 
-def decode_floor(paths: list[Path], size: int) -> tuple[int, float]:
+def make_lowtex_videos(root: Path, n: int, frames: int, h: int) -> list[Path]:
+    """Mostly static 16:9 H.264 clips at 30 fps: a smooth, still scene (table, wall, a few fixed
+    objects, faint sensor noise) and one small object moving across it, as in robot lab footage.
+    They decode 3-4x faster than the textured ones, so a slow resize shows."""
+    import av
+
+    w = h * 16 // 9
+    root.mkdir(parents=True, exist_ok=True)
+    yy, xx = np.mgrid[0:h, 0:w]
+    paths = []
+    for v in range(n):
+        rng = np.random.default_rng(100 + v)
+        scene = np.stack([90 + 60 * yy // h, 80 + 50 * xx // w, 70 + 40 * (xx + yy) // (w + h)], -1).astype(np.uint8)
+        scene[int(h * 0.6) :] = (185, 170, 150)  # the table
+        for _ in range(4):  # still objects on it
+            y, x = int(rng.integers(int(h * 0.62), h - 80)), int(rng.integers(0, w - 120))
+            scene[y : y + 60, x : x + 100] = rng.integers(30, 230, 3)
+        path = root / f"lowtex{v:03d}.mp4"
+        paths.append(path)
+        with av.open(str(path), "w") as out:
+            st = out.add_stream("libx264", rate=Fraction(30))
+            st.width, st.height, st.pix_fmt = w, h, "yuv420p"
+            st.options = {"preset": "veryfast", "crf": "23"}
+            for i in range(frames):
+                img = scene + rng.integers(0, 3, scene.shape, dtype=np.uint8)  # faint noise
+                s = i / max(frames - 1, 1)
+                x, y = int(w * (0.1 + 0.7 * s)), int(h * (0.4 + 0.1 * np.sin(6 * s)))
+                img[y : y + h // 12, x : x + h // 12] = (220, 40, 40)
+                for pkt in st.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                    out.mux(pkt)
+            for pkt in st.encode():
+                out.mux(pkt)
+    return paths
+
+
+def decode_floor(paths: list[Path], size: int, old: bool = False) -> tuple[int, float]:
+    """Sequential decode to size x size RGB: libswscale scaling on the way out of the decoder
+    (the least work that gives stored-size frames), or, ``old``, full-size RGB then cv2."""
     import av
     import cv2
 
@@ -63,9 +114,64 @@ def decode_floor(paths: list[Path], size: int) -> tuple[int, float]:
             s = c.streams.video[0]
             s.thread_type = "AUTO"
             for f in c.decode(s):
-                cv2.resize(f.to_ndarray(format="rgb24"), (size, size), interpolation=cv2.INTER_AREA)
+                if old:
+                    cv2.resize(f.to_ndarray(format="rgb24"), (size, size), interpolation=cv2.INTER_AREA)
+                else:
+                    f.reformat(size, size, "rgb24", interpolation="AREA").to_ndarray()
                 n += 1
     return n, time.perf_counter() - t0
+
+
+def float_reference(frame, size: int) -> np.ndarray:
+    """The ideal size x size RGB of a decoded yuv420p frame: each plane area-averaged in float
+    (PIL's BOX filter on 32-bit float images), then BT.601 limited range -> RGB in float."""
+    from PIL import Image
+
+    def box(plane):
+        return np.asarray(Image.fromarray(plane.astype(np.float32), mode="F").resize((size, size), Image.BOX), np.float64)
+
+    y, u, v = (np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, : p.width] for p in frame.planes[:3])
+    y, u, v = (box(y) - 16) * 255 / 219, (box(u) - 128) * 255 / 224, (box(v) - 128) * 255 / 224
+    return np.stack([y + 1.402 * v, y - 0.344136 * u - 0.714136 * v, y + 1.772 * u], -1).clip(0, 255)
+
+
+def resize_psnr(paths: list[Path], size: int, every: int = 15) -> tuple[float, float]:
+    """Mean PSNR (dB) against ``float_reference`` of the new resize (our decoder-side scaling)
+    and the old one (cv2 INTER_AREA on full-size RGB), over every ``every``-th frame."""
+    import av
+    import cv2
+
+    from uniskill_data.stages.transforms import FrameTransform
+    from uniskill_data.video import RGBFrames
+
+    def psnr(a, ref):
+        return 10 * np.log10(255**2 / np.mean((a.astype(np.float64) - ref) ** 2))
+
+    new, old = [], []
+    for p in paths:
+        to_rgb = RGBFrames(FrameTransform(size).scaled_shape)
+        with av.open(str(p)) as c:
+            for i, f in enumerate(c.decode(c.streams.video[0])):
+                if i % every or f.format.name != "yuv420p":
+                    continue
+                ref = float_reference(f, size)
+                new.append(psnr(to_rgb(f), ref))
+                old.append(psnr(cv2.resize(f.to_ndarray(format="rgb24"), (size, size), interpolation=cv2.INTER_AREA), ref))
+    return float(np.mean(new)), float(np.mean(old))
+
+
+@contextlib.contextmanager
+def old_resize():
+    """The build as it was: decoders yield full-size RGB and FrameTransform resizes it with cv2
+    (1-worker builds run in this process, so patching the data model here is enough)."""
+    from uniskill_data.episode import Episode
+
+    original = Episode.iter_frames
+    Episode.iter_frames = lambda self, resize_to=None: original(self)
+    try:
+        yield
+    finally:
+        Episode.iter_frames = original
 
 
 def paper_loader(paths: list[Path], pairs: int, size: int, fps: float = 30.0) -> tuple[int, float]:
@@ -94,17 +200,13 @@ def paper_loader(paths: list[Path], pairs: int, size: int, fps: float = 30.0) ->
     return pairs, time.perf_counter() - t0
 
 
-def our_build(video_root: Path, out: Path, workers: int, pairs: dict, size: int):
+def our_build(source: Path | dict, out: Path, workers: int, pairs: dict, size: int):
     from uniskill_data.build import run_build
     from uniskill_data.config import load_pipeline
 
-    cfg = load_pipeline(
-        data={
-            "sources": [{"kind": "video_folder", "path": str(video_root), "embodiment": "human"}],
-            "pairs": pairs,
-            "frames": {"size": size},
-        }
-    )
+    if isinstance(source, Path):
+        source = {"kind": "video_folder", "path": str(source), "embodiment": "human"}
+    cfg = load_pipeline(data={"sources": [source], "pairs": pairs, "frames": {"size": size}})
     t0 = time.perf_counter()
     m = run_build(cfg, out, workers=workers, overwrite=True, progress=False)
     return m, time.perf_counter() - t0
@@ -154,6 +256,88 @@ def peak_rss_mb(video_root: Path, out: Path) -> float:
     return int(res.stdout.strip().splitlines()[-1]) / 1024
 
 
+LEROBOT_KEY = "observation.images.cam"
+
+
+def to_lerobot(paths: list[Path], root: Path, size: int, fps: int = 30) -> None:
+    """The clips as a LeRobot v3 dataset written by LeRobotDataset's own writer, at the stored
+    size (what a user would train from), one episode per clip."""
+    from uniskill_data.robosuite.record import import_lerobot_dataset
+    from uniskill_data.stages.transforms import FrameTransform
+    from uniskill_data.video import decode_frames
+
+    LeRobotDataset = import_lerobot_dataset()
+    feats = {LEROBOT_KEY: {"dtype": "video", "shape": (size, size, 3), "names": ["height", "width", "channel"]}}
+    ds = LeRobotDataset.create(repo_id="bench/clips", fps=fps, features=feats, root=root, use_videos=True)
+    for p in paths:
+        for frame in decode_frames(p, resize_to=FrameTransform(size).scaled_shape):
+            ds.add_frame({LEROBOT_KEY: frame, "task": "clip"})
+        ds.save_episode()
+    ds.finalize()
+
+
+def lerobot_loader(root: Path, backend: str, pairs: int, k_s: float = 1.5) -> tuple[int, float]:
+    """Random pairs (t, t + k) through LeRobotDataset.__getitem__ with delta_timestamps: its
+    way of returning two frames k apart (one fixed k: it cannot redraw k per item)."""
+    from uniskill_data.robosuite.record import import_lerobot_dataset
+
+    ds = import_lerobot_dataset()("bench/clips", root=root, delta_timestamps={LEROBOT_KEY: [0.0, k_s]},
+                                  video_backend=backend)
+    idx = np.random.default_rng(0).integers(0, len(ds), pairs + 1)
+    assert tuple(ds[int(idx[0])][LEROBOT_KEY].shape[:1]) == (2,)  # warm-up, and two frames per item
+    t0 = time.perf_counter()
+    for i in idx[1:]:
+        ds[int(i)]
+    return pairs, time.perf_counter() - t0
+
+
+def droid_set(root: Path, frames: int) -> tuple[dict, list[Path]]:
+    """The DROID fixture at its released 1280x720, and the MP4s its source reads."""
+    from tests.fixtures.formats import droid
+    from uniskill_data.sources import Skipped, source_class
+
+    entry = droid.write_fixture(root, frames=frames, real_size=True)["options"]
+    cls = source_class("droid")
+    src = cls(cls.Options.model_validate(entry))
+    paths = [Path(src.open_episode(r).path) for r in src.list_episodes() if not isinstance(r, Skipped)]
+    return entry, paths
+
+
+def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args) -> list[tuple]:
+    """Floors and 1-worker builds (new and old resize), interleaved, best of ``--repeats``."""
+    pairs = {"per_episode": args.per_episode}
+    best: dict[str, tuple[float, object]] = {}
+
+    def keep(key, n, dt, m=None):
+        if key not in best or n / dt > best[key][0]:
+            best[key] = (n / dt, m)
+
+    decode_floor(paths[:1], args.size)  # warm the page cache and the codec
+    for _ in range(args.repeats):
+        keep("floor", *decode_floor(paths, args.size))
+        keep("old floor", *decode_floor(paths, args.size, old=True))
+        m, dt = our_build(source, out / "new", 1, pairs, args.size)
+        keep("build", m.totals.frames, dt, m)
+        with old_resize():
+            m_old, dt = our_build(source, out / "old", 1, pairs, args.size)
+        keep("old build", m_old.totals.frames, dt, m_old)
+    fa = best["floor"][0]
+    new_db, old_db = resize_psnr(paths, args.size)
+    rows = [
+        (name, "(a) decode floor: PyAV + libswscale to 256, 1 process", fa, 1.0, None),
+        (name, "(a') old floor: PyAV + full-size RGB + cv2 INTER_AREA", best["old floor"][0], best["old floor"][0] / fa, old_db),
+        (name, "(c) build, 1 worker, old resize (cv2 on full-size RGB)", best["old build"][0], best["old build"][0] / fa, old_db),
+        (name, "(c) build, 1 worker, decoder-side scaling", best["build"][0], best["build"][0] / fa, new_db),
+    ]
+    return rows, best["build"][1]
+
+
+def print_rows(rows: list[tuple]) -> None:
+    print(f"{'set':<9} {'':<58} {'frames/s':>9} {'x (a)':>7} {'PSNR dB':>8}")
+    for name, what, fr, ratio, db in rows:
+        print(f"{name:<9} {what:<58} {fr:9.1f} {ratio:6.2f}x {'' if db is None else f'{db:8.2f}'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--videos", type=int, default=6)
@@ -163,38 +347,53 @@ def main() -> None:
     ap.add_argument("--per-episode", type=int, default=16)
     ap.add_argument("--noise", type=int, default=12, help="texture noise amplitude (JPEG size)")
     ap.add_argument("--paper-pairs", type=int, default=30)
+    ap.add_argument("--lerobot-pairs", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=2, help="best of N for the floors and 1-worker builds")
+    ap.add_argument("--sets", nargs="*", default=["textured", "lowtex", "droid"])
+    ap.add_argument("--no-lerobot", action="store_true", help="skip the LeRobotDataset rows")
     args = ap.parse_args()
     cores = os.cpu_count() or 1
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # LeRobotDataset reads the local copy only
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        print(f"generating {args.videos} x {args.frames} frames of {args.height}p H.264 ...", flush=True)
+        print(f"generating {args.videos} x {args.frames} frames of {args.height}p H.264 per set ...", flush=True)
         paths = make_videos(tmp / "videos", args.videos, args.frames, args.height, args.noise)
-        decode_floor(paths[:1], args.size)  # warm the page cache and the codec
+        sets = {"textured": (tmp / "videos", paths)}
+        if "lowtex" in args.sets:
+            sets["lowtex"] = (tmp / "lowtex", make_lowtex_videos(tmp / "lowtex", args.videos, args.frames, args.height))
+        if "droid" in args.sets:
+            sets["droid"] = droid_set(tmp / "droid", args.frames)
+        rows, built = [], {}
+        for name in args.sets:
+            r, m = run_set(name, *sets[name], tmp / f"build-{name}", args)
+            rows += r
+            built[name] = m
+        print(f"\n1-worker builds against their decode floor, {args.size}px JPEG q90, {cores} cores; PSNR of the "
+              "stored-size RGB against a float reference resize")
+        print_rows(rows)
 
-        n_a, t_a = decode_floor(paths, args.size)
-        fa = n_a / t_a
+        fa = next(r[2] for r in rows if r[0] == "textured" and r[1].startswith("(a)"))
         n_b, t_b = paper_loader(paths, args.paper_pairs, args.size)
         pb = n_b / t_b
-        rows = [("(a) decode floor: PyAV + resize, 1 process", fa, None, 1.0, None)]
-        rows.append(("(b) paper loader: reopen + seek per pair", pb * 2, pb, (pb * 2) / fa, 1.0))
+        more = [("(b) paper loader: reopen + seek per pair", pb * 2, pb, (pb * 2) / fa, 1.0)]
         results = {}
         for w in sorted({1, cores}):
             m, dt = our_build(tmp / "videos", tmp / f"ds{w}", w, {"per_episode": args.per_episode}, args.size)
             results[w] = (m, dt)
             fr, pr = m.totals.frames / dt, m.totals.pairs / dt
-            rows.append((f"(c) build, {args.per_episode} pairs/episode, {w} worker{'s' if w > 1 else ''}", fr, pr, fr / fa, pr / pb))
+            more.append((f"(c) build, {args.per_episode} pairs/episode, {w} worker{'s' if w > 1 else ''}", fr, pr, fr / fa, pr / pb))
         # Dense pairs: every frame an anchor (stride 1). Frames are stored once either way, so
         # this is the same work as above with a longer pair index.
         m, dt = our_build(tmp / "videos", tmp / "dense", cores, {"stride": 1}, args.size)
         fr, pr = m.totals.frames / dt, m.totals.pairs / dt
-        rows.append((f"(c) build, dense (stride 1), {cores} workers", fr, pr, fr / fa, pr / pb))
+        more.append((f"(c) build, dense (stride 1), {cores} workers", fr, pr, fr / fa, pr / pb))
 
         jpeg_kb = results[1][0].totals.bytes / results[1][0].totals.frames / 1024
-        print(f"\nbuild throughput: {args.videos} videos, {n_a} frames of {args.height}p -> {args.size}px JPEG (~{jpeg_kb:.0f} KB), "
-              f"{args.per_episode} pairs/episode, {cores} cores")
+        print(f"\ntextured set: {args.videos} videos, {results[1][0].totals.frames} frames of {args.height}p -> "
+              f"{args.size}px JPEG (~{jpeg_kb:.0f} KB), {args.per_episode} pairs/episode, {cores} cores")
         print(f"{'':<46} {'frames/s':>9} {'pairs/s':>9} {'frames x (a)':>13} {'pairs x (b)':>12}")
-        for name, fr, pr, rf, rp in rows:
+        for name, fr, pr, rf, rp in more:
             prs = f"{pr:9.1f}" if pr is not None else f"{'':>9}"
             rps = f"{rp:11.1f}x" if rp is not None else f"{'':>12}"
             print(f"{name:<46} {fr:9.1f} {prs} {rf:12.2f}x {rps}")
@@ -204,8 +403,19 @@ def main() -> None:
         print("output identical across worker counts: yes")
 
         n_l, t_l, bare = our_loader(tmp / "ds1", epochs=20)
-        print(f"\n(d) PairDataset random mode, 1 process: {n_l / t_l:,.0f} pairs/s = {n_l / t_l / pb:,.0f}x (b) "
-              f"({bare:,.0f} pairs/s for a bare 2x JPEG decode of the same shards: {n_l / t_l / bare:.2f}x)")
+        ours = n_l / t_l
+        print(f"\n(d) PairDataset random mode, 1 process: {ours:,.0f} pairs/s = {ours / pb:,.0f}x (b) "
+              f"({bare:,.0f} pairs/s for a bare 2x JPEG decode of the same shards: {ours / bare:.2f}x)")
+        if not args.no_lerobot:
+            to_lerobot(paths, tmp / "lerobot", args.size)
+            for backend in ("torchcodec", "pyav"):
+                try:
+                    n, dt = lerobot_loader(tmp / "lerobot", backend, args.lerobot_pairs)
+                except Exception as exc:  # a backend missing here is reported, not fatal
+                    print(f"(d) LeRobotDataset ({backend}): not measured: {type(exc).__name__}: {exc}")
+                    continue
+                print(f"(d) LeRobotDataset v3 ({backend}, delta_timestamps [0, 1.5 s]), same clips at {args.size}px, "
+                      f"1 process: {n / dt:,.0f} pairs/s; PairDataset is {ours / (n / dt):.1f}x that")
 
         big = tmp / "videos4x"
         big.mkdir()

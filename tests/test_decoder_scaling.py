@@ -5,6 +5,8 @@ BT.601 limited-range matrix (swscale's default for untagged yuv420p)."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 from fractions import Fraction
 from pathlib import Path
 
@@ -81,3 +83,17 @@ def test_decoder_scaling_is_closer_to_a_float_reference_than_cv2_area(clip):
     old_db = np.mean([psnr(a, r) for a, r in zip(old, refs)])
     assert ours_db >= old_db, (ours_db, old_db)
     assert ours_db > 40, ours_db
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs the ffmpeg CLI as the reference scaler")
+@pytest.mark.parametrize("aspect", ["squash", "center_crop"])
+def test_decoder_scaling_is_ffmpegs_own_scale_filter(clip, aspect):
+    """The frames equal the FFmpeg CLI's scale filter with the flags we document, bit for bit."""
+    h, w = FrameTransform(64, aspect).scaled_shape(H, W)
+    raw = subprocess.run(
+        ["ffmpeg", "-v", "error", "-i", str(clip), "-vf", f"scale={w}:{h}:flags=area+accurate_rnd+full_chroma_int",
+         "-f", "rawvideo", "-pix_fmt", "rgb24", "-"], check=True, capture_output=True, timeout=60,
+    ).stdout
+    ep = video_episode(clip, id="c", source="s", embodiment="human")
+    ours = np.stack(list(ep.iter_frames(resize_to=FrameTransform(64, aspect).scaled_shape)))
+    np.testing.assert_array_equal(ours, np.frombuffer(raw, np.uint8).reshape(N, h, w, 3))

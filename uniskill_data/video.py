@@ -21,11 +21,15 @@ import numpy as np
 from uniskill_data.episode import Episode, SizePlan, fps_from_timestamps
 from uniskill_data.errors import SourceError
 
-# libswscale flags: area averaging when shrinking (no aliasing), bicubic when enlarging;
-# accurate rounding, and chroma interpolated to the output size rather than to the luma grid
-# first (without full_chroma_int swscale's area result is 2-3 dB below cv2's, with it 6-9 dB above).
-SHRINK_FLAGS = "area+accurate_rnd+full_chroma_int"
-ENLARGE_FLAGS = "bicubic+accurate_rnd+full_chroma_int"
+# libswscale flags (SWS_* from libswscale/swscale.h): area averaging when shrinking (no
+# aliasing), bicubic when enlarging; accurate rounding, and chroma interpolated to the output
+# size (full_chroma_int) rather than to the luma grid first. Without full_chroma_int the area
+# result is 2-3 dB below cv2's INTER_AREA on the RGB frame (against a float reference), with it
+# 6-9 dB above. PyAV's ``reformat`` passes ``interpolation`` to sws_getContext as the flags, so
+# the OR of several works; the result is bit-identical to ``ffmpeg -vf scale=W:H:flags=...``.
+_SWS_BICUBIC, _SWS_AREA, _SWS_FULL_CHR_H_INT, _SWS_ACCURATE_RND = 0x4, 0x20, 0x2000, 0x40000
+SHRINK_FLAGS = _SWS_AREA | _SWS_FULL_CHR_H_INT | _SWS_ACCURATE_RND  # ffmpeg: area+full_chroma_int+accurate_rnd
+ENLARGE_FLAGS = _SWS_BICUBIC | _SWS_FULL_CHR_H_INT | _SWS_ACCURATE_RND
 MAX_PROBE_DECODE = 64  # packets fed to the decoder to find the first frame's rotation
 
 
@@ -54,8 +58,6 @@ class RGBFrames:
 
     def __init__(self, resize_to: SizePlan | None = None):
         self.resize_to = resize_to
-        self._graph = None
-        self._graph_key: tuple | None = None
 
     def __call__(self, frame) -> np.ndarray:
         turns = quarter_turns(frame.rotation)
@@ -65,28 +67,10 @@ class RGBFrames:
         if (th, tw) == (dh, dw):
             rgb = frame.to_ndarray(format="rgb24")
         else:
-            rgb = self._scale(frame, *((tw, th) if turns % 2 else (th, tw)))
+            h, w = (tw, th) if turns % 2 else (th, tw)  # the coded picture's target size
+            flags = SHRINK_FLAGS if w * h < cw * ch else ENLARGE_FLAGS
+            rgb = frame.reformat(w, h, "rgb24", interpolation=flags).to_ndarray()
         return np.ascontiguousarray(np.rot90(rgb, turns)) if turns else rgb
-
-    def _scale(self, frame, h: int, w: int) -> np.ndarray:
-        import av.filter
-
-        key = (frame.width, frame.height, frame.format.name, w, h)
-        if key != self._graph_key:  # one graph per stream geometry, reused frame after frame
-            flags = SHRINK_FLAGS if w * h < frame.width * frame.height else ENLARGE_FLAGS
-            graph = av.filter.Graph()
-            src = graph.add_buffer(width=frame.width, height=frame.height, format=frame.format.name,
-                                   time_base=frame.time_base or Fraction(1, 1000))
-            scale = graph.add("scale", f"{w}:{h}:flags={flags}")
-            rgb = graph.add("format", "rgb24")
-            sink = graph.add("buffersink")
-            src.link_to(scale)
-            scale.link_to(rgb)
-            rgb.link_to(sink)
-            graph.configure()
-            self._graph, self._graph_key = graph, key
-        self._graph.push(frame)
-        return self._graph.pull().to_ndarray()
 
 
 @dataclass(frozen=True)
