@@ -102,7 +102,8 @@ def _open(path: Path, episode: str | None):
 
 
 def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_index: int = 0) -> VideoTiming:
-    """Presentation timestamps of every frame, from a demux pass (reads packets, decodes nothing)."""
+    """Presentation timestamps of every frame, from a demux pass (reads packets; decodes only the
+    first frame, for its display matrix)."""
     import av
 
     path = Path(path)
@@ -117,9 +118,13 @@ def probe_timestamps(path: str | Path, *, episode: str | None = None, stream_ind
                 if display_rotation is None and len(pts) < MAX_PROBE_DECODE:
                     # The display matrix is stream side data that PyAV 15 exposes only on decoded
                     # frames: decode until the first frame comes out (one keyframe, a few ms).
-                    for frame in packet.decode():
-                        display_rotation = frame.rotation
-                        break
+                    try:
+                        for frame in packet.decode():
+                            display_rotation = frame.rotation
+                            break
+                    except av.error.FFmpegError as exc:
+                        raise SourceError(f"the first frame does not decode: {exc}", path=str(path),
+                                          episode=episode) from None
                 if packet.size == 0:  # the flush packet at the end carries no frame
                     continue
                 if packet.is_discard:
