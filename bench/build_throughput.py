@@ -102,13 +102,14 @@ def make_lowtex_videos(root: Path, n: int, frames: int, h: int) -> list[Path]:
     return paths
 
 
-def decode_floor(paths: list[Path], size: int, old: bool = False) -> tuple[int, float]:
+def decode_floor(paths: list[Path], size: int, old: bool = False) -> tuple[int, float, float]:
     """Sequential decode to size x size RGB: libswscale scaling on the way out of the decoder
-    (the least work that gives stored-size frames), or, ``old``, full-size RGB then cv2."""
+    (the least work that gives stored-size frames), or, ``old``, full-size RGB then cv2.
+    Returns (frames, wall seconds, CPU seconds of this process, all threads)."""
     import av
     import cv2
 
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     for p in paths:
         with av.open(str(p)) as c:
             s = c.streams.video[0]
@@ -119,7 +120,7 @@ def decode_floor(paths: list[Path], size: int, old: bool = False) -> tuple[int, 
                 else:
                     f.reformat(size, size, "rgb24", interpolation="AREA").to_ndarray()
                 n += 1
-    return n, time.perf_counter() - t0
+    return n, time.perf_counter() - t0, time.process_time() - c0
 
 
 def float_reference(frame, size: int) -> np.ndarray:
@@ -207,8 +208,9 @@ def our_build(source: Path | dict, out: Path, workers: int, pairs: dict, size: i
     if isinstance(source, Path):
         source = {"kind": "video_folder", "path": str(source), "embodiment": "human"}
     cfg = load_pipeline(data={"sources": [source], "pairs": pairs, "frames": {"size": size}})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     m = run_build(cfg, out, workers=workers, overwrite=True, progress=False)
+    our_build.cpu_s = time.process_time() - c0  # meaningful for 1 worker (in this process) only
     return m, time.perf_counter() - t0
 
 
@@ -237,13 +239,15 @@ def our_loader(out: Path, epochs: int) -> tuple[int, float, float]:
 
 
 MEM_SCRIPT = """
-import resource, sys
+import sys
 sys.path.insert(0, {repo!r})
 from uniskill_data.build import run_build
 from uniskill_data.config import load_pipeline
 cfg = load_pipeline(data={{"sources": [{{"kind": "video_folder", "path": {root!r}, "embodiment": "h"}}], "pairs": {{"per_episode": 4}}}})
 run_build(cfg, {out!r}, workers=1, overwrite=True, progress=False)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+# VmHWM, not ru_maxrss: Linux keeps ru_maxrss across execve, so it would report this bench's
+# own peak (torch, lerobot) at the moment it started the child.
+print(next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:")))
 """
 
 
@@ -304,43 +308,46 @@ def droid_set(root: Path, frames: int) -> tuple[dict, list[Path]]:
 
 
 def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args) -> list[tuple]:
-    """Floors and 1-worker builds (new and old resize), interleaved, best of ``--repeats``."""
+    """Floors and 1-worker builds (new and old resize), interleaved, best of ``--repeats``, by
+    wall clock and by CPU time of this process (a 1-worker build runs here). On a shared,
+    loaded machine the CPU-time ratio is the steadier one: other jobs stretch wall time only."""
     pairs = {"per_episode": args.per_episode}
-    best: dict[str, tuple[float, object]] = {}
+    wall: dict[str, float] = {}
+    cpu: dict[str, float] = {}
 
-    def keep(key, n, dt, m=None):
-        if key not in best or n / dt > best[key][0]:
-            best[key] = (n / dt, m)
+    def keep(key, n, dt, dc):
+        wall[key] = max(wall.get(key, 0.0), n / dt)
+        cpu[key] = max(cpu.get(key, 0.0), n / dc)
 
     decode_floor(paths[:1], args.size)  # warm the page cache and the codec
     for _ in range(args.repeats):
         keep("floor", *decode_floor(paths, args.size))
         keep("old floor", *decode_floor(paths, args.size, old=True))
         m, dt = our_build(source, out / "new", 1, pairs, args.size)
-        keep("build", m.totals.frames, dt, m)
+        keep("build", m.totals.frames, dt, our_build.cpu_s)
         with old_resize():
             m_old, dt = our_build(source, out / "old", 1, pairs, args.size)
-        keep("old build", m_old.totals.frames, dt, m_old)
-    fa = best["floor"][0]
+        keep("old build", m_old.totals.frames, dt, our_build.cpu_s)
     new_db, old_db = resize_psnr(paths, args.size)
-    rows = [
-        (name, "(a) decode floor: PyAV + libswscale to 256, 1 process", fa, 1.0, None),
-        (name, "(a') old floor: PyAV + full-size RGB + cv2 INTER_AREA", best["old floor"][0], best["old floor"][0] / fa, old_db),
-        (name, "(c) build, 1 worker, old resize (cv2 on full-size RGB)", best["old build"][0], best["old build"][0] / fa, old_db),
-        (name, "(c) build, 1 worker, decoder-side scaling", best["build"][0], best["build"][0] / fa, new_db),
-    ]
-    return rows, best["build"][1]
+    names = {
+        "floor": "(a) decode floor: PyAV + libswscale to 256, 1 process",
+        "old floor": "(a') old floor: PyAV + full-size RGB + cv2 INTER_AREA",
+        "old build": "(c) build, 1 worker, old resize (cv2 on full-size RGB)",
+        "build": "(c) build, 1 worker, decoder-side scaling",
+    }
+    dbs = {"floor": None, "old floor": old_db, "old build": old_db, "build": new_db}
+    return [(name, names[k], wall[k], wall[k] / wall["floor"], cpu[k] / cpu["floor"], dbs[k]) for k in names]
 
 
 def print_rows(rows: list[tuple]) -> None:
-    print(f"{'set':<9} {'':<58} {'frames/s':>9} {'x (a)':>7} {'PSNR dB':>8}")
-    for name, what, fr, ratio, db in rows:
-        print(f"{name:<9} {what:<58} {fr:9.1f} {ratio:6.2f}x {'' if db is None else f'{db:8.2f}'}")
+    print(f"{'set':<9} {'':<58} {'frames/s':>9} {'x (a)':>7} {'x (a) CPU':>10} {'PSNR dB':>8}")
+    for name, what, fr, ratio, cpu_ratio, db in rows:
+        print(f"{name:<9} {what:<58} {fr:9.1f} {ratio:6.2f}x {cpu_ratio:9.2f}x {'' if db is None else f'{db:8.2f}'}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--videos", type=int, default=6)
+    ap.add_argument("--videos", type=int, default=4)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--size", type=int, default=256)
@@ -364,16 +371,18 @@ def main() -> None:
             sets["lowtex"] = (tmp / "lowtex", make_lowtex_videos(tmp / "lowtex", args.videos, args.frames, args.height))
         if "droid" in args.sets:
             sets["droid"] = droid_set(tmp / "droid", args.frames)
-        rows, built = [], {}
+        rows = []
         for name in args.sets:
-            r, m = run_set(name, *sets[name], tmp / f"build-{name}", args)
-            rows += r
-            built[name] = m
+            rows += run_set(name, *sets[name], tmp / f"build-{name}", args)
         print(f"\n1-worker builds against their decode floor, {args.size}px JPEG q90, {cores} cores; PSNR of the "
               "stored-size RGB against a float reference resize")
         print_rows(rows)
 
-        fa = next(r[2] for r in rows if r[0] == "textured" and r[1].startswith("(a)"))
+        if "textured" in args.sets:
+            fa = next(r[2] for r in rows if r[0] == "textured" and r[1].startswith("(a)"))
+        else:
+            n_a, t_a, _ = decode_floor(paths, args.size)
+            fa = n_a / t_a
         n_b, t_b = paper_loader(paths, args.paper_pairs, args.size)
         pb = n_b / t_b
         more = [("(b) paper loader: reopen + seek per pair", pb * 2, pb, (pb * 2) / fa, 1.0)]
