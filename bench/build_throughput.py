@@ -4,6 +4,7 @@ Per set of 720p clips (textured and moving; low-texture: a static scene with one
 object, like robot lab footage; the DROID fixture at 1280x720 read through the droid source):
 
     (a) decode floor    PyAV sequential decode, scaled to 256 RGB by libswscale, one process
+    (a'') same, with the SWS flags the build uses (area + full chroma + accurate rounding)
     (a') old floor      PyAV decode to full-size RGB + cv2.resize(INTER_AREA), as the old build did
     (c) our build       `uniskill-data build`, 1 worker: new (decoder-side scaling) and old (cv2
                         resize of full-size RGB), and all cores
@@ -102,9 +103,10 @@ def make_lowtex_videos(root: Path, n: int, frames: int, h: int) -> list[Path]:
     return paths
 
 
-def decode_floor(paths: list[Path], size: int, old: bool = False) -> tuple[int, float, float]:
+def decode_floor(paths: list[Path], size: int, old: bool = False, flags: int | str = "AREA") -> tuple[int, float, float]:
     """Sequential decode to size x size RGB: libswscale scaling on the way out of the decoder
-    (the least work that gives stored-size frames), or, ``old``, full-size RGB then cv2.
+    (the least work that gives stored-size frames; ``flags`` are the SWS flags, default plain
+    area as in the issue's floor), or, ``old``, full-size RGB then cv2.
     Returns (frames, wall seconds, CPU seconds of this process, all threads)."""
     import av
     import cv2
@@ -118,7 +120,7 @@ def decode_floor(paths: list[Path], size: int, old: bool = False) -> tuple[int, 
                 if old:
                     cv2.resize(f.to_ndarray(format="rgb24"), (size, size), interpolation=cv2.INTER_AREA)
                 else:
-                    f.reformat(size, size, "rgb24", interpolation="AREA").to_ndarray()
+                    f.reformat(size, size, "rgb24", interpolation=flags).to_ndarray()
                 n += 1
     return n, time.perf_counter() - t0, time.process_time() - c0
 
@@ -311,6 +313,8 @@ def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args) 
     """Floors and 1-worker builds (new and old resize), interleaved, best of ``--repeats``, by
     wall clock and by CPU time of this process (a 1-worker build runs here). On a shared,
     loaded machine the CPU-time ratio is the steadier one: other jobs stretch wall time only."""
+    from uniskill_data.video import SHRINK_FLAGS
+
     pairs = {"per_episode": args.per_episode}
     wall: dict[str, float] = {}
     cpu: dict[str, float] = {}
@@ -323,6 +327,7 @@ def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args) 
     for _ in range(args.repeats):
         keep("floor", *decode_floor(paths, args.size))
         keep("old floor", *decode_floor(paths, args.size, old=True))
+        keep("our floor", *decode_floor(paths, args.size, flags=SHRINK_FLAGS))
         m, dt = our_build(source, out / "new", 1, pairs, args.size)
         keep("build", m.totals.frames, dt, our_build.cpu_s)
         with old_resize():
@@ -331,11 +336,12 @@ def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args) 
     new_db, old_db = resize_psnr(paths, args.size)
     names = {
         "floor": "(a) decode floor: PyAV + libswscale to 256, 1 process",
+        "our floor": "(a'') floor at our flags: + full chroma, accurate rounding",
         "old floor": "(a') old floor: PyAV + full-size RGB + cv2 INTER_AREA",
         "old build": "(c) build, 1 worker, old resize (cv2 on full-size RGB)",
         "build": "(c) build, 1 worker, decoder-side scaling",
     }
-    dbs = {"floor": None, "old floor": old_db, "old build": old_db, "build": new_db}
+    dbs = {"floor": None, "our floor": new_db, "old floor": old_db, "old build": old_db, "build": new_db}
     return [(name, names[k], wall[k], wall[k] / wall["floor"], cpu[k] / cpu["floor"], dbs[k]) for k in names]
 
 
