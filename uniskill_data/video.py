@@ -11,6 +11,7 @@ frame, and closer to a float reference (full chroma interpolation, see bench/bui
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -18,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uniskill_data.config import DEFAULT_MAX_PIXELS
 from uniskill_data.episode import Episode, SizePlan, fps_from_timestamps
+from uniskill_data.image_files import check_pixels
 from uniskill_data.errors import SourceError
 
 # libswscale flags (SWS_* from libswscale/swscale.h): area averaging when shrinking (no
@@ -98,6 +101,10 @@ def _open(path: Path, episode: str | None):
     if not container.streams.video:
         container.close()
         raise SourceError("container has no video stream", path=str(path), episode=episode)
+    if container.streams.video[0].codec_context is None:  # a cut header: no codec, no size
+        container.close()
+        raise SourceError("the video stream has no codec FFmpeg can open (truncated or corrupt header?)",
+                          path=str(path), episode=episode)
     return container
 
 
@@ -187,11 +194,17 @@ def _check_not_truncated(container, ts: np.ndarray, fps: float, path: Path, epis
         )
 
 
-def decode_frames(
-    path: str | Path, *, episode: str | None = None, stream_index: int = 0, resize_to: SizePlan | None = None
-) -> Iterator[np.ndarray]:
+def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0,
+                  max_pixels: int = DEFAULT_MAX_PIXELS, pts: np.ndarray | None = None,
+                  resize_to: SizePlan | None = None) -> Iterator[np.ndarray]:
     """Every frame as upright RGB uint8 (H, W, 3), in presentation order, in one sequential pass;
-    scaled in the decoder to ``resize_to``'s size when given."""
+    scaled in the decoder to ``resize_to``'s size when given. A stream declaring more than
+    ``max_pixels`` per frame is refused before decoding.
+
+    ``pts`` (``probe_timestamps``' sorted presentation timestamps): every decoded frame must come
+    out at its place in that order. The decoder reorders B-frames itself, but a stream without
+    B-frames whose pts go back is output in decode order, so its frames would be paired with
+    the wrong times (a player shows them by pts): that is refused, not re-sorted."""
     import av
 
     path = Path(path)
@@ -199,10 +212,17 @@ def decode_frames(
     to_rgb = RGBFrames(resize_to)
     try:
         stream = container.streams.video[stream_index]
+        check_pixels(stream.codec_context.width, stream.codec_context.height, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"  # frame + slice threads inside the decoder
+        # Build workers get a share of the cores (engines/worker_init.py); 0 = FFmpeg's one per core.
+        stream.codec_context.thread_count = int(os.environ.get("UNISKILL_DECODE_THREADS", "0"))
         n = 0
         try:
             for frame in container.decode(stream):
+                if pts is not None and n < len(pts) and frame.pts is not None and frame.pts != pts[n]:
+                    raise SourceError(
+                        f"decoded frame {n} has pts {frame.pts} where presentation order puts pts {int(pts[n])}: "
+                        "the stream's timestamps go back without B-frame reordering", path=str(path), episode=episode)
                 yield to_rgb(frame)
                 n += 1
         except av.error.FFmpegError as exc:
@@ -227,8 +247,8 @@ def video_episode(
         camera=camera,
         fps=timing.fps,
         timestamps=timing.timestamps,
-        frames=lambda: decode_frames(path, episode=id),
-        scaled_frames=lambda plan: decode_frames(path, episode=id, resize_to=plan),
+        frames=lambda: decode_frames(path, episode=id, pts=timing.pts),
+        scaled_frames=lambda plan: decode_frames(path, episode=id, pts=timing.pts, resize_to=plan),
         path=str(path),
         language=language,
         extra={"codec": timing.codec, "width": timing.width, "height": timing.height, "rotation": timing.rotation,
