@@ -218,3 +218,14 @@ def test_bad_set_key_answers_before_the_schema_imports(good_pipeline, tmp_path, 
     code, _, err, imported = run(["build", str(good_pipeline), "--out", str(tmp_path / "o"), "--set", override], tmp_path)
     assert code == 2 and "--set" in err
     assert not imported & {"numpy", "cv2", "av"}, sorted(imported & {"numpy", "cv2", "av"})
+
+
+@pytest.mark.parametrize("content, needle", [
+    (b"sources: 5\n", "sources"),              # a number where the list of sources belongs
+    (b"- a\n- b\n", "pipeline"),               # a YAML list, not a mapping
+    (b"\x7fELF\x02\x01\x01\x00\xff\xfe\x00\x00", "not a text file"),  # a binary given as the pipeline
+])
+def test_malformed_pipeline_files(tmp_path, content, needle):
+    p = tmp_path / "p.yaml"
+    p.write_bytes(content)
+    assert_rejected(["build", str(p), "--out", str(tmp_path / "out")], tmp_path, needle)

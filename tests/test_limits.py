@@ -256,3 +256,19 @@ def test_lerobot_video_span_is_checked_against_the_configured_limit(tmp_path):
     with pytest.raises(SourceError, match=r"frame claims 128x96 = 0.0 MP, over frames.max_pixels") as exc:
         EncodeEpisode(FramesConfig(size=16, max_pixels=128 * 96 - 1), pairs)(ep, "e0")
     assert exc.value.path == ep.path and exc.value.path.endswith(".mp4") and exc.value.episode == ep.id
+
+
+def test_droid_episode_is_checked_against_the_configured_limit_before_decoding(tmp_path):
+    # DROID decodes its MP4s itself: the stored frame size must reach the open-time check, or only
+    # the 40 MP default would ever apply.
+    from tests.fixtures.formats import droid as droid_fixture
+    from uniskill_data.sources import source_class
+
+    info = droid_fixture.write_fixture(tmp_path / "droid", frames=6)
+    pipeline = {"sources": [info["options"]], "pairs": {"k_seconds": [0.1, 0.2], "per_episode": 1},
+                "frames": {"size": 16, "max_pixels": 64 * 36 - 1}}
+    task = EpisodeTask.from_pipeline(pipeline)
+    refs = list(source_class("droid")(task.sources[0].options).list_episodes())
+    results = [task(i, ref) for i, ref in enumerate(refs)]
+    assert results and all(r.skip is not None for r in results)
+    assert all("over frames.max_pixels" in r.skip["reason"] for r in results), [r.skip for r in results]

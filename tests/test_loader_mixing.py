@@ -234,3 +234,9 @@ def test_buffer_holds_no_stored_episode_and_depth_only_when_asked(tmp_path, monk
         assert set(ctx.depth) == (used if with_depth else set())
         item = next(iter(ds))
         assert ("depth_t" in item) == with_depth
+
+
+def test_k_in_fixed_mode_is_refused_not_ignored(dense):
+    out, _ = dense
+    with pytest.raises(UniskillError, match=r"needs mode='random'"):
+        PairDataset(out, k_seconds=50)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from uniskill_data.config import PairsConfig
-from uniskill_data.stages.pairs import PairSampler
+from uniskill_data.stages.pairs import PairSampler, can_pair, draw_pairs
 
 K = (1.0, 2.0)
 FPS = {"12": Fraction(12), "15": Fraction(15), "29.97": Fraction(30000, 1001), "30": Fraction(30)}
@@ -111,3 +111,14 @@ def test_loader_redraw_draws_k_uniformly_in_seconds(tmp_path):
     pairs = np.asarray(rows)
     assert len(pairs) == 6000
     check_law(pairs, 48, Fraction(12), int(np.ceil(0.4 * 48)), "loader, 12 fps, skip_front 0.4")
+
+
+def test_a_k_range_far_longer_than_the_clip_still_draws():
+    # 11 frames at 5 Hz (2 s) with k in [1, 1000] s: only k up to ~2.1 s can fit. Rejecting the
+    # rest one draw at a time ran out of tries; every draw must succeed and stay in the fitting law.
+    ts = np.arange(11) * 0.2
+    assert can_pair(ts, 0, (1.0, 1000.0))
+    for seed in range(20):
+        pairs = draw_pairs(ts, 0, (1.0, 1000.0), 8, np.random.default_rng(seed))
+        k = ts[pairs[:, 1]] - ts[pairs[:, 0]]
+        assert len(pairs) == 8 and (k >= 1.0 - 0.1 - 1e-9).all() and (k <= 2.0 + 1e-9).all()

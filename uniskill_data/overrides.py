@@ -21,6 +21,8 @@ def read_pipeline_file(path: str | Path) -> Any:
         raise ConfigError(f"pipeline file not found: {p}") from None
     except IsADirectoryError:
         raise ConfigError(f"{p} is a directory; give the pipeline YAML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file; give the pipeline YAML file") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{p}: not valid YAML: {' '.join(str(exc).split())}") from None
 
@@ -74,7 +76,8 @@ def resolve_paths(data: dict[str, Any], base: Path) -> None:
         q = Path(p).expanduser()
         return str(q if q.is_absolute() else (base / q).resolve())
 
-    for entry in data.get("sources") or []:
+    sources = data.get("sources")
+    for entry in sources if isinstance(sources, list) else []:  # a non-list is the schema's error to report
         if isinstance(entry, dict) and isinstance(entry.get("path"), str):
             entry["path"] = resolve(entry["path"])
     if isinstance(data.get("depth"), dict) and isinstance(data["depth"].get("model"), str):

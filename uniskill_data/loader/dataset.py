@@ -73,8 +73,13 @@ class PairDataset(IterableDataset):
             self.k_range = (float(k[0]), float(k[1]))
             if not (0 < self.k_range[0] <= self.k_range[1]):
                 raise UniskillError(f"k_seconds must satisfy 0 < min <= max, got {self.k_range}")
-            if mode == "random":
-                self._check_k_fits()
+            if mode != "random":
+                # Fixed mode serves the pairs stored at build time; a k here would be ignored.
+                raise UniskillError(
+                    f"PairDataset(k_seconds={k_seconds!r}) needs mode='random': mode='fixed' serves the pairs "
+                    "stored at build time, with the k they were built with (see `uniskill-data info`)"
+                )
+            self._check_k_fits()
         self.shuffle = shuffle
         self.shuffle_buffer = max(1, shuffle_buffer) if shuffle else 1
         # Resolved here, in the process that builds the loader: DataLoader workers started with

@@ -252,6 +252,9 @@ class DroidSource(Source):
             "building": meta.get("building"),
             "timestamp_source": ts_source,
             "container_fps": container_fps,
+            # The stored frame size, so frames.max_pixels is checked before any decoding.
+            "width": width,
+            "height": height,
             "action_keys": list(self.options.action_keys),
             "state_keys": list(self.options.state_keys),
         }

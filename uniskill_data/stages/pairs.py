@@ -106,9 +106,13 @@ def draw_pairs(
         raise ValueError("no anchor has a partner in the k range")
     out = np.zeros((count, 2), dtype=np.int64)
     todo = np.arange(count)
-    ks = rng.uniform(k_range[0], k_range[1], size=count)
-    all_anchors = np.arange(first, n)
     half = half_interval(ts)
+    # No k beyond the episode's span (plus the half-interval tolerance) can fit, so drawing k
+    # below that bound is the same law as rejecting those k, without a thousand futile
+    # redraws when the range is far longer than the clip.
+    k_lo, k_hi = k_range[0], min(k_range[1], max(k_range[0], float(ts[-1] - ts[first]) + half))
+    ks = rng.uniform(k_lo, k_hi, size=count)
+    all_anchors = np.arange(first, n)
     for _ in range(_K_TRIES):
         # Anchor uniform given k: random tries first (vectorised), an exact scan for the rest.
         for _try in range(_ANCHOR_TRIES):
@@ -129,7 +133,7 @@ def draw_pairs(
         todo = np.asarray(redraw, dtype=np.int64)
         if len(todo) == 0:
             return out
-        ks[todo] = rng.uniform(k_range[0], k_range[1], size=len(todo))
+        ks[todo] = rng.uniform(k_lo, k_hi, size=len(todo))
     raise ValueError("almost no k in the range fits this episode")  # pragma: no cover
 
 
