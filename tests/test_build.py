@@ -149,7 +149,7 @@ def test_a_torn_journal_line_is_cut_and_the_build_resumes(video_dir, tmp_path):
 
 def test_changed_pipeline_refuses_to_mix(video_dir, tmp_path):
     build(video_dir, tmp_path / "a")
-    with pytest.raises(BuildError, match="different pipeline"):
+    with pytest.raises(BuildError, match="differs from this one: pipeline keys differ"):
         build(video_dir, tmp_path / "a", pairs={"per_episode": 2})
 
 

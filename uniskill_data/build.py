@@ -17,10 +17,22 @@ from dataclasses import asdict
 from pathlib import Path
 
 from uniskill_data import __version__
+from uniskill_data.build_outdir import (
+    REPORT,
+    SPOOL,
+    OutDirLock,
+    build_record,
+    check_out_dir,
+    describe_difference,
+    discard_our_build,
+    our_shard_files,
+    read_record,
+    write_record,
+)
 from uniskill_data.build_task import make_sources
 from uniskill_data.config import PipelineConfig
 from uniskill_data.errors import BuildError, ShardError
-from uniskill_data.shards.layout import JOURNAL, MANIFEST, SHARD_DIR
+from uniskill_data.shards.layout import JOURNAL, MANIFEST
 from uniskill_data.shards.manifest import Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
@@ -34,8 +46,12 @@ def build_hash(cfg: PipelineConfig, refs: list[EpisodeRef]) -> str:
     resumes only if this matches."""
     h = hashlib.sha256(json.dumps({"pipeline": cfg.resolved(), "version": __version__}, sort_keys=True).encode())
     for r in refs:
-        h.update(f"\0{r.source_index}\0{r.key}\0{r.path}".encode())
+        h.update(f"\0{_ref_id(r)}".encode())
     return h.hexdigest()
+
+
+def _ref_id(r: EpisodeRef) -> str:
+    return f"{r.source_index}\0{r.key}\0{r.path}"
 
 
 def list_units(cfg: PipelineConfig) -> tuple[list[EpisodeRef], list[tuple[int, SkipEntry]]]:
@@ -94,22 +110,26 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _prepare_out(out: Path, phash: str, overwrite: bool, journal: _Journal) -> list[dict]:
-    """Decide between a fresh build and a resume; returns the intact journal lines to resume from.
-    Touches nothing a finished dataset's readers use (the manifest) unless work remains."""
-    if overwrite and out.exists():
-        for name in (MANIFEST, SHARD_DIR, ".build"):
-            p = out / name
-            shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
+def _prepare_out(out: Path, phash: str, overwrite: bool, journal: _Journal, record: dict) -> list[dict]:
+    """Decide between a fresh build and a resume (the out-dir lock is held); returns the intact
+    journal lines to resume from. Touches nothing a finished dataset's readers use (the
+    manifest) unless work remains, and deletes only files a build of ours wrote."""
+    if overwrite:
+        discard_our_build(out)
     lines = journal.load()
-    if (out / MANIFEST).exists() and not lines:
-        raise BuildError(f"{out} already holds a finished dataset; pass --overwrite to rebuild it")
-    if lines and lines[0].get("pipeline_hash") != phash:
-        raise BuildError(
-            f"{out} holds a partial build of a different pipeline, tool version or input list; "
-            "pass --overwrite to discard it, or choose another --out"
-        )
+    complete = (out / MANIFEST).exists()
+    if (complete and not lines) or (lines and lines[0].get("pipeline_hash") != phash):
+        old = read_record(out)
+        if complete:
+            state = "a complete build"
+        else:
+            total = ((old or {}).get("inputs") or {}).get("count", "?")
+            state = f"a partial build ({lines[-1].get('next_unit', 0)} of {total} episodes done; it was killed or failed)"
+        if lines:
+            why = f"that differs from this one: {describe_difference(old, record)}"
+        else:
+            why = f"with no journal ({JOURNAL}) to resume or check it against ({describe_difference(old, record)})"
+        raise BuildError(f"{out} holds {state} {why}; pass --overwrite to replace it, or choose another --out")
     # Keep the journaled shards that are intact; drop everything after the first bad one.
     good = []
     for line in lines:
@@ -121,11 +141,13 @@ def _prepare_out(out: Path, phash: str, overwrite: bool, journal: _Journal) -> l
                 break
         good.append(line)
     keep = {line["shard"]["path"] for line in good if line.get("shard")}
-    for p in sorted((out / SHARD_DIR).glob("*")) if (out / SHARD_DIR).exists() else []:
+    for p in our_shard_files(out):  # an unjournaled tail of ours; never anyone else's file
         if p.relative_to(out).as_posix() not in keep:
             p.unlink()
+    shutil.rmtree(out / SPOOL, ignore_errors=True)  # episodes in flight when the last run died
     if lines or journal.path.exists():
         journal.rewrite(good)  # also cuts a line torn by a kill, so later appends stay readable
+    write_record(out, record)
     return good
 
 
@@ -146,10 +168,19 @@ def run_build(
     depth_cache: str | Path | None = None,
 ) -> Manifest:
     out = Path(out)
+    check_out_dir(out, overwrite)
     refs, listing_skips = list_units(cfg)
     phash = build_hash(cfg, refs)
+    record = build_record(cfg.resolved(), __version__, [_ref_id(r) for r in refs])
+    out.mkdir(parents=True, exist_ok=True)
+    with OutDirLock(out):
+        return _build_locked(cfg, out, refs, listing_skips, phash, record, workers=workers, engine=engine,
+                             overwrite=overwrite, progress=progress, depth_cache=depth_cache)
+
+
+def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engine, overwrite, progress, depth_cache):
     journal = _Journal(out, phash)
-    resumed = _prepare_out(out, phash, overwrite, journal)
+    resumed = _prepare_out(out, phash, overwrite, journal, record)
     stats = BuildStats(
         [
             SourceStats(name=o.label, kind=o.kind, path=o.path, embodiment=o.embodiment)
@@ -249,6 +280,8 @@ def run_build(
 
     all_skips = [e for _, e in listing_skips] + [e for _, e in skipped]
     if not shards:
+        # Nothing to resume from: a re-run after fixing the inputs must read them again.
+        journal.path.unlink(missing_ok=True)
         _fail_all(out, [(0, e) for e in all_skips], "every input failed")
     report = Report(inputs=len(refs) + len(listing_skips), skipped=all_skips)
     if cfg.depth is not None:
@@ -268,12 +301,13 @@ def run_build(
         ),
         report=report,
     )
+    (out / REPORT).unlink(missing_ok=True)  # a failed earlier build's report no longer applies
     manifest.write(out)
     return manifest
 
 
 def _fail_all(out: Path, skips, why: str):
-    report = out / "report.json"
+    report = out / REPORT
     report.write_text(json.dumps([e.model_dump(mode="json") for _, e in skips], indent=1) + "\n")
     lines = "\n".join(f"  {e.path}{f' [{e.episode}]' if e.episode else ''}: {e.reason}" for _, e in skips[:20])
     more = f"\n  ... and {len(skips) - 20} more" if len(skips) > 20 else ""
