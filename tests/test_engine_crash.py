@@ -1,14 +1,18 @@
 """A worker process that dies on one input (a decoder segfault, the OOM killer) costs that input
-only: it is skipped with a reason and the build finishes, identical otherwise."""
+only: it is skipped with a reason and the build finishes, identical otherwise. With one worker
+too: episodes never run in the build's own process."""
 
 from __future__ import annotations
 
 import textwrap
 
+import pytest
+
 from tests.conftest import pipeline_dict
 from tests.fixtures.videos import write_video
 from uniskill_data.build import run_build
 from uniskill_data.config import load_pipeline
+from uniskill_data.shards.reader import iter_shard
 
 # Loaded by every spawned worker through PYTHONPATH (never by the test process itself): the
 # worker hard-exits, as a segfaulting decoder would, when it reaches the poisoned clip.
@@ -24,7 +28,9 @@ bt.EpisodeTask.__call__ = _dies_on_poison
 """
 
 
-def test_a_dying_worker_skips_only_its_input(tmp_path, monkeypatch):
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_dying_worker_skips_only_its_input(tmp_path, monkeypatch, workers):
     for name in ("a.mp4", "b.mp4", "c_poison.mp4", "d.mp4", "e.mp4"):
         write_video(tmp_path / "in" / name, 30, fps=20, size=(32, 48))
     data = pipeline_dict(tmp_path / "in", frames={"size": 32}, pairs={"per_episode": 2})
@@ -34,9 +40,13 @@ def test_a_dying_worker_skips_only_its_input(tmp_path, monkeypatch):
     hook.mkdir()
     (hook / "sitecustomize.py").write_text(textwrap.dedent(SITECUSTOMIZE))
     monkeypatch.setenv("PYTHONPATH", str(hook))
-    m = run_build(load_pipeline(data=data), tmp_path / "crashy", workers=2, progress=False)
+    m = run_build(load_pipeline(data=data), tmp_path / "crashy", workers=workers, progress=False)
 
     assert m.totals.episodes == 4 and clean.totals.episodes == 5
+    # The survivors are stored exactly as in the clean build (keys follow the unit index).
+    got = {ep.meta["episode_id"]: ep.frames for s in m.shards for ep in iter_shard(tmp_path / "crashy" / s.path)}
+    want = {ep.meta["episode_id"]: ep.frames for s in clean.shards for ep in iter_shard(tmp_path / "clean" / s.path)}
+    assert got == {k: v for k, v in want.items() if k != "c_poison.mp4"}
     (skip,) = m.report.skipped
     assert skip.episode == "c_poison.mp4" and "worker process died" in skip.reason
     assert m.sources[0].skipped == 1

@@ -1,7 +1,9 @@
 """The embedded engine: a bounded, ordered process pool on one machine.
 
-At most ``2 x workers`` episodes are in flight, so memory is bounded by the size of a few
-episodes, never by the dataset. Results come back in input order, which is what makes the
+Every episode runs in a child process, whatever the worker count, so a crash in a decoder is a
+skipped input. At most ``2 x workers`` episodes are in flight; each comes back as metadata plus a
+spool file of its encoded frames (shards/spool.py), so the main process holds no episode's
+frames in memory. Results come back in input order, which is what makes the
 output byte-identical for any ``--workers``.
 """
 
@@ -36,11 +38,8 @@ class EmbeddedEngine:
         self.workers = max(1, workers or os.cpu_count() or 1)
 
     def map(self, pipeline: dict, units: Iterable[tuple[int, EpisodeRef]]) -> Iterator[UnitResult]:
-        if self.workers == 1:
-            task = EpisodeTask.from_pipeline(pipeline)
-            for item in units:
-                yield task(*item)
-            return
+        # Episodes always run in child processes, even with one worker: a decoder that
+        # segfaults (or the OOM killer) must cost that input only, never the build.
         it = iter(units)
         while True:
             try:
