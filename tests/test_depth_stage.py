@@ -137,7 +137,8 @@ def test_stored_depth_equals_the_model_run_directly(checkpoint, tmp_path):
             assert stored.shape == (SIZE, SIZE) and stored.dtype == np.float32
             assert stored.min() == 0.0 and stored.max() == 1.0
             expected = reference_depth(checkpoint, decode_frame(frame_bytes))
-            # Quantisation bound, plus float slack for batch-of-4 vs batch-of-1 arithmetic.
+            # Quantisation bound, plus float slack: transformers' processor and ours differ in the
+            # last bits of the resize (atol 1e-6 above), which the model can amplify slightly.
             assert np.abs(stored - expected).max() <= PNG16_MAX_ERROR + 2e-5
         meta = sample.meta["depth"]
         assert meta["frames"] == sample.num_frames and meta["flat_frames"] == 0
@@ -157,7 +158,8 @@ def test_counts_are_exact_cold_then_zero_warm(checkpoint, tmp_path):
     cold = DepthStage(config_for(checkpoint, batch_size=3), tmp_path / "cache")
     first = list(cold.process(samples()))
     assert cold.stats == {"frames": 9, "computed": 5, "cache_hits": 4}
-    assert cold.model.frames_inferred == 5 and cold.model.forward_passes == 2  # batches of 3 across episodes
+    assert cold.model.frames_inferred == 5 and cold.model.batches == 2  # batches of 3 across episodes
+    assert cold.model.forward_passes == 5  # one per frame: results never depend on the batch
     cold.close()
 
     warm = DepthStage(config_for(checkpoint, batch_size=3), tmp_path / "cache")
@@ -188,7 +190,7 @@ def test_streams_in_order_with_bounded_lookahead(checkpoint, tmp_path):
     assert first.key == "ep00" and len(pulled) == 4
     rest = list(it)
     assert [s.key for s in [first, *rest]] == [f"ep{i:02d}" for i in range(12)]
-    assert stage.model.forward_passes == 3 and stage.stats["computed"] == 12
+    assert stage.model.batches == 3 and stage.stats["computed"] == 12
 
     # Warm episodes stuck behind one waiting for a batch are bounded by max_pending.
     pulled.clear()

@@ -34,6 +34,7 @@ from uniskill_data.config import PipelineConfig
 from uniskill_data.errors import BuildError, ShardError
 from uniskill_data.shards.layout import JOURNAL, MANIFEST
 from uniskill_data.shards.manifest import Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
+from uniskill_data.shards.spool import release
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
 from uniskill_data.stats import BuildStats
@@ -213,9 +214,10 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     if not refs:
         _fail_all(out, listing_skips, "no episodes found in any source")
 
-    eng = _engine(engine, workers)
+    spool = out / SPOOL / str(os.getpid())  # this run's in-flight episodes (shards/spool.py)
+    eng = _engine(engine, workers, spool)
     writer = ShardWriter(out, cfg.shards.max_bytes, first_index=len(shards))
-    depth = _depth_stage(cfg, depth_cache)
+    depth = _depth_stage(cfg, depth_cache, spool)
     # Every unit's outcome in unit order: (unit, source, skip entry or None for a sample). The
     # depth stage reads ahead, so outcomes are settled only as the writer reaches them; that
     # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
@@ -257,6 +259,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             settle_skips()
             unit, source_index, _ = outcomes.popleft()
             writer.write(sample)
+            release(sample)
             stats.add_episode(source_index, sample)
             for k in depth_counts:
                 depth_counts[k] += sample.counters.get(f"depth_{k}", 0)
@@ -277,6 +280,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         bar.close()
         if depth is not None:
             depth.close()
+        shutil.rmtree(spool, ignore_errors=True)
 
     all_skips = [e for _, e in listing_skips] + [e for _, e in skipped]
     if not shards:
@@ -314,18 +318,18 @@ def _fail_all(out: Path, skips, why: str):
     raise BuildError(f"{why}; nothing was built. Skipped inputs (also in {report}):\n{lines}{more}")
 
 
-def _engine(name: str, workers: int | None):
+def _engine(name: str, workers: int | None, spool: Path):
     if name == "embedded":
         from uniskill_data.engines.embedded import EmbeddedEngine
 
-        return EmbeddedEngine(workers)
+        return EmbeddedEngine(workers, spool_dir=str(spool))
     raise BuildError(f"unknown engine {name!r}; available: embedded")
 
 
-def _depth_stage(cfg: PipelineConfig, cache_dir):
+def _depth_stage(cfg: PipelineConfig, cache_dir, spool: Path):
     depth_cfg = getattr(cfg, "depth", None)
     if depth_cfg is None:
         return None
     from uniskill_data.stages.depth import DepthStage
 
-    return DepthStage(depth_cfg, cache_dir)
+    return DepthStage(depth_cfg, cache_dir, spool_dir=spool)

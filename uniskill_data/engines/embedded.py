@@ -22,11 +22,11 @@ from uniskill_data.sources.base import EpisodeRef
 _TASK: EpisodeTask | None = None
 
 
-def _init_worker(pipeline: dict) -> None:
+def _init_worker(pipeline: dict, spool_dir: str | None = None) -> None:
     global _TASK
     # One decoder thread pool per worker is plenty once every core runs a worker.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _TASK = EpisodeTask.from_pipeline(pipeline)
+    _TASK = EpisodeTask.from_pipeline(pipeline, spool_dir)
 
 
 def _run(item: tuple[int, EpisodeRef]) -> UnitResult:
@@ -34,8 +34,9 @@ def _run(item: tuple[int, EpisodeRef]) -> UnitResult:
 
 
 class EmbeddedEngine:
-    def __init__(self, workers: int | None = None):
+    def __init__(self, workers: int | None = None, spool_dir: str | None = None):
         self.workers = max(1, workers or os.cpu_count() or 1)
+        self.spool_dir = spool_dir  # None: samples come back with their frames in memory
 
     def map(self, pipeline: dict, units: Iterable[tuple[int, EpisodeRef]]) -> Iterator[UnitResult]:
         # Episodes always run in child processes, even with one worker: a decoder that
@@ -53,7 +54,7 @@ class EmbeddedEngine:
 
     def _pool_map(self, pipeline: dict, it) -> Iterator[UnitResult]:
         ctx = mp.get_context("spawn")  # no fork: PyAV/torch threads do not survive fork safely
-        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
+        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(pipeline, self.spool_dir)) as pool:
             window: deque = deque()
             for item in it:
                 window.append((item, pool.submit(_run, item)))
@@ -74,7 +75,7 @@ class EmbeddedEngine:
     def _isolated(self, pipeline: dict, item: tuple[int, EpisodeRef]) -> UnitResult:
         unit, ref = item
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
+        with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(pipeline, self.spool_dir)) as pool:
             try:
                 return pool.submit(_run, item).result()
             except BrokenProcessPool:

@@ -12,6 +12,7 @@ import io
 import json
 import os
 import tarfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,16 +38,18 @@ def npy_bytes(arr: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def sample_members(sample: EpisodeSample) -> list[tuple[str, bytes]]:
-    """The tar members of one episode, in their fixed order."""
-    members = [(member_name(sample.key, "json"), json.dumps(sample.meta, sort_keys=True).encode())]
+def sample_members(sample: EpisodeSample) -> Iterator[tuple[str, bytes]]:
+    """The tar members of one episode, in their fixed order, one at a time: frames and per-frame
+    extras may be spooled on disk (shards/spool.py) and are read only as they are written."""
+    yield member_name(sample.key, "json"), json.dumps(sample.meta, sort_keys=True).encode()
+    suffixes = sorted(sample.per_frame)
+    extras = [iter(sample.per_frame[s]) for s in suffixes]
     for i, blob in enumerate(sample.frames):
-        members.append((member_name(sample.key, frame_part(i, sample.frame_ext)), blob))
-        for suffix in sorted(sample.per_frame):
-            members.append((member_name(sample.key, f"{i:06d}.{suffix}"), sample.per_frame[suffix][i]))
+        yield member_name(sample.key, frame_part(i, sample.frame_ext)), blob
+        for suffix, it in zip(suffixes, extras):
+            yield member_name(sample.key, f"{i:06d}.{suffix}"), next(it)
     for name in sorted(sample.arrays):
-        members.append((member_name(sample.key, f"{name}.npy"), npy_bytes(sample.arrays[name])))
-    return members
+        yield member_name(sample.key, f"{name}.npy"), npy_bytes(sample.arrays[name])
 
 
 class _HashingFile(io.RawIOBase):

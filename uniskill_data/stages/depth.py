@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from uniskill_data.depth_cache import CachedDepth, CacheSpace, DepthCache, frame_key
 from uniskill_data.errors import MissingDependencyError, UniskillError
 from uniskill_data.shards.sample import EpisodeSample
+from uniskill_data.shards.spool import SpoolWriter
 from uniskill_data.stages.transforms import decode_frame
 
 if TYPE_CHECKING:
@@ -43,7 +44,7 @@ DEPTH_SUFFIX = "depth.png"  # per-frame member suffix in the shard: {key}.{i:06d
 PNG16_MAX = 65535
 PNG16_MAX_ERROR = 0.5 / PNG16_MAX  # = 1/131070, the worst rounding error of the stored value
 # Bump when the post-processing below changes: it is part of every cache key.
-NORMALISATION = "bilinear-minmax-v1"
+NORMALISATION = "bilinear-minmax-v2"  # v2: one forward pass per frame
 HF_REPO = "depth-anything/Depth-Anything-V2-Small-hf"
 FLAT_RELATIVE_SPAN = 1e-5  # a frame whose prediction varies less than this (relative) is flat
 WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin")
@@ -169,6 +170,32 @@ def resolve_device(device: str, precision: str) -> tuple[str, str]:
     return device, precision
 
 
+def device_class(device: str) -> str:
+    """cpu, mps, or cuda with its compute capability (``cuda-sm90``): kernels, and so the last
+    bits of a result, differ between these, not between two GPUs of one architecture."""
+    if device.startswith("cuda"):
+        import torch
+
+        major, minor = torch.cuda.get_device_capability(torch.device(device))
+        return f"cuda-sm{major}{minor}"
+    return device
+
+
+def cache_variant(store: str, device: str, precision: str) -> str:
+    """Everything besides model, resolution and frame that a cached map depends on: the
+    post-processing, the storage, where and in what dtype it ran, and the library versions."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def v(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "none"
+
+    return (f"{NORMALISATION}/{store}/{device_class(device)}/{precision}"
+            f"/torch-{v('torch')}/transformers-{v('transformers')}")
+
+
 # PIL resample codes (what preprocessor_config.json holds) -> torchvision interpolation names.
 _INTERPOLATION = {0: "NEAREST", 2: "BILINEAR", 3: "BICUBIC"}
 _DTYPES = {"fp32": "float32", "fp16": "float16", "bf16": "bfloat16"}
@@ -196,8 +223,9 @@ class DepthModel:
     interpolation: Any
     keep_aspect_ratio: bool
     multiple: int
-    forward_passes: int = 0
+    forward_passes: int = 0  # model calls: one per frame (see infer)
     frames_inferred: int = 0
+    batches: int = 0  # infer() calls: groups of frames gathered for one cache write
 
     def input_size(self, height: int, width: int) -> tuple[int, int]:
         """The processor's output size for a frame: ``resolution`` square, or (keep_aspect_ratio)
@@ -232,13 +260,27 @@ class DepthModel:
         return out.float()
 
     def infer(self, frames: list[np.ndarray], pool: ThreadPoolExecutor | None = None) -> list[CachedDepth]:
-        """Same-shape RGB frames -> stored depth (resized to the frame size, min-max to [0, 1]).
+        """RGB frames -> stored depth (resized to the frame size, min-max to [0, 1]), each frame
+        computed on its own, so its result never depends on which frames share its batch.
         PNG encoding runs on ``pool`` if given (cv2 releases the GIL)."""
+        # One forward pass per frame: BLAS/cuDNN pick kernels and reduction orders by the batch
+        # shape, so a batched pass gives a frame slightly different floats (measured: every
+        # frame differed, by up to one PNG16 step, between batches of 1 and 8 on CPU). Which
+        # frames share a batch depends on the cache and on where a resume starts, so batching
+        # would make shards depend on the run. Per-frame passes cost little on CPU (the model is
+        # compute bound); see the README's depth section for the GPU cost.
+        self.batches += 1
+        results = [self._infer_one(f) for f in frames]
+        blobs = list(pool.map(encode_depth, [d for d, _, _ in results])) if pool is not None else [
+            encode_depth(d) for d, _, _ in results]
+        return [CachedDepth(blob, a, b, float(d.mean())) for blob, (d, a, b) in zip(blobs, results)]
+
+    def _infer_one(self, frame: np.ndarray) -> tuple[np.ndarray, float, float]:
         import torch
         import torch.nn.functional as F
 
-        h, w = frames[0].shape[:2]
-        raw = self.forward(self.preprocess(frames))
+        h, w = frame.shape[:2]
+        raw = self.forward(self.preprocess([frame]))
         with torch.inference_mode():
             shrinking = raw.shape[-2] * raw.shape[-1] > h * w
             depth = F.interpolate(raw[:, None], size=(h, w), mode="bilinear", align_corners=False,
@@ -250,10 +292,9 @@ class DepthModel:
             # stretch float rounding (a few ulps from the resize) to the full [0, 1].
             varied = span > FLAT_RELATIVE_SPAN * torch.maximum(hi.abs(), lo.abs())
             depth01 = torch.where(varied, (depth - lo) / torch.where(varied, span, 1.0), 0.0)
-            lo, hi = lo.flatten().tolist(), torch.where(varied, hi, lo).flatten().tolist()
-            depth01 = depth01.cpu().numpy()
-        blobs = list(pool.map(encode_depth, depth01)) if pool is not None else [encode_depth(d) for d in depth01]
-        return [CachedDepth(blob, float(a), float(b), float(d.mean())) for blob, d, a, b in zip(blobs, depth01, lo, hi)]
+            lo, hi = float(lo.flatten()[0]), float(torch.where(varied, hi, lo).flatten()[0])
+            depth01 = depth01[0].cpu().numpy()
+        return depth01, lo, hi
 
     def _dtype(self):
         import torch
@@ -327,11 +368,20 @@ def _decode_and_key(item: tuple[int, bytes]) -> tuple[np.ndarray, bytes]:
 
 @dataclass
 class _Pending:
-    """A sample waiting for some of its frames' depth."""
+    """A sample waiting for some of its frames' depth. The maps go to ``sink`` (a spool file,
+    or a list) as soon as they are known; only their value ranges stay in memory."""
 
     sample: EpisodeSample
-    depth: list[CachedDepth | None]
+    sink: SpoolWriter | list
+    ranges: list[tuple[float, float, float] | None]  # (raw_min, raw_max, mean) per frame
     missing: int = 0
+
+    def fill(self, i: int, d: CachedDepth) -> None:
+        if isinstance(self.sink, list):
+            self.sink[i] = d.blob
+        else:
+            self.sink.put(i, d.blob)
+        self.ranges[i] = (d.raw_min, d.raw_max, d.mean)
 
 
 @dataclass
@@ -344,12 +394,12 @@ class DepthRange:
     raw_max: float = float("-inf")
     mean_sum: float = 0.0
 
-    def add(self, d: CachedDepth) -> None:
+    def add(self, raw_min: float, raw_max: float, mean: float) -> None:
         self.frames += 1
-        self.flat_frames += d.raw_max <= d.raw_min
-        self.raw_min = min(self.raw_min, d.raw_min)
-        self.raw_max = max(self.raw_max, d.raw_max)
-        self.mean_sum += d.mean
+        self.flat_frames += raw_max <= raw_min
+        self.raw_min = min(self.raw_min, raw_min)
+        self.raw_max = max(self.raw_max, raw_max)
+        self.mean_sum += mean
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -376,6 +426,8 @@ class DepthStage:
     config: DepthConfig
     cache_dir: str | Path | None = None
     max_pending: int = 64
+    # Where depth maps wait for their sample to be written (None: in memory, for small uses).
+    spool_dir: str | Path | None = None
     model: DepthModel | None = None
     stats: dict[str, int] = field(default_factory=lambda: {"frames": 0, "computed": 0, "cache_hits": 0})
     ranges: dict[str, DepthRange] = field(default_factory=dict)
@@ -386,7 +438,7 @@ class DepthStage:
         self.space = CacheSpace(
             model=self.fingerprint,
             resolution=self.config.resolution,
-            variant=f"{NORMALISATION}/{self.config.store}/{self.precision}",
+            variant=cache_variant(self.config.store, self.device, self.precision),
         )
         self.cache = DepthCache(self.cache_dir)
         self._pool: ThreadPoolExecutor | None = None
@@ -402,7 +454,9 @@ class DepthStage:
         queue: list[tuple[bytes, np.ndarray]] = []  # unique missing frames waiting for a forward pass
         waiting: dict[bytes, list[tuple[_Pending, int]]] = {}  # frame key -> slots it fills
         for sample in samples:
-            slot = _Pending(sample, [None] * sample.num_frames)
+            n = sample.num_frames
+            sink = SpoolWriter(Path(self.spool_dir) / f"{sample.key}.depth", n) if self.spool_dir else [None] * n
+            slot = _Pending(sample, sink, [None] * n)
             pending.append(slot)
             counts = sample.counters
             for k in ("depth_frames", "depth_computed", "depth_cache_hits"):
@@ -418,7 +472,7 @@ class DepthStage:
                     continue
                 hit = self.cache.get(self.space, key)
                 if hit is not None:
-                    slot.depth[i] = hit
+                    slot.fill(i, hit)
                     self.stats["cache_hits"] += 1
                     counts["depth_cache_hits"] += 1
                     continue
@@ -473,7 +527,7 @@ class DepthStage:
         self.stats["computed"] += len(queue)
         for (key, _), d in zip(queue, results):
             for slot, i in waiting.pop(key):
-                slot.depth[i] = d
+                slot.fill(i, d)
                 slot.missing -= 1
         queue.clear()
 
@@ -486,10 +540,10 @@ class DepthStage:
         sample = slot.sample
         episode = DepthRange()
         source = self.ranges.setdefault(str(sample.meta.get("source", "")), DepthRange())
-        for d in slot.depth:
-            episode.add(d)
-            source.add(d)
-        sample.per_frame[DEPTH_SUFFIX] = [d.blob for d in slot.depth]
+        for r in slot.ranges:  # in frame order, so the sums (and the metadata) never depend on batching
+            episode.add(*r)
+            source.add(*r)
+        sample.per_frame[DEPTH_SUFFIX] = slot.sink if isinstance(slot.sink, list) else slot.sink.finish()
         sample.meta["depth"] = {
             "store": self.config.store,
             "resolution": self.config.resolution,

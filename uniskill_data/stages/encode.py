@@ -36,12 +36,14 @@ class EncodeEpisode:
     pairs: PairsConfig
     kind: str = ""
 
-    def __call__(self, episode: Episode, key: str) -> EpisodeSample:
+    def __call__(self, episode: Episode, key: str, sink=None) -> EpisodeSample:
+        """``sink``: where encoded frames go (anything with ``append``/``len``; the build passes a
+        spool file so no episode is held in memory). Default: a list in the sample."""
         # Pairs first: a too-short episode is rejected before anything is decoded.
         pairs = PairSampler(self.pairs).sample(episode.timestamps, source=episode.source, episode_id=episode.id)
         transform = FrameTransform(self.frames.size, self.frames.aspect)
         fmt, quality = self.frames.format, self.frames.quality
-        blobs = []
+        blobs = [] if sink is None else sink
         for frame in episode.iter_frames():
             if frame.dtype != np.uint8 or frame.ndim not in (2, 3):
                 raise SourceError(
