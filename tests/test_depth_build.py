@@ -83,3 +83,22 @@ def test_inspect_shows_depth_beside_rgb(depth_build):
     export(tmp / "cold", tmp / "d.rrd", limit=1)
     paths = {c.entity_path for c in RrdReader(tmp / "d.rrd").stream()}
     assert "/episodes/video_folder/0/depth" in paths and "/episodes/video_folder/0/frame" in paths
+
+
+def test_shards_do_not_depend_on_the_depth_batch(depth_build, video_dir):
+    """Which frames share a forward pass depends on the batch size, on what the cache holds and
+    on where a resume starts; the stored depth must not. (Batched passes gave every frame
+    different bytes between batch sizes 1 and 8 here.)"""
+    cfg, tmp, cold = depth_build
+    for bs in (1, 8):
+        data = cfg.resolved()
+        data["depth"]["batch_size"] = bs
+        m = run_build(load_pipeline(data=data), tmp / f"bs{bs}", workers=1, progress=False,
+                      depth_cache=tmp / f"cache-bs{bs}")  # cold: every frame through the model
+        assert m.report.depth["computed"] == cold.report.depth["computed"]
+        assert [s.sha256 for s in m.shards] == [s.sha256 for s in cold.shards], bs
+        a, b = m.model_dump(), cold.model_dump()
+        # The manifest differs only in the key that was changed.
+        assert a["pipeline"]["depth"].pop("batch_size") == bs
+        b["pipeline"]["depth"].pop("batch_size")
+        assert a == b

@@ -303,3 +303,24 @@ def test_a_flat_prediction_is_stored_as_zeros_and_counted(tmp_path):
     assert all(np.all(decode_depth(b) == 0.0) for b in out.per_frame[DEPTH_SUFFIX])
     assert out.meta["depth"]["flat_frames"] == 2 and out.meta["depth"]["raw_min"] == out.meta["depth"]["raw_max"]
     stage.close()
+
+
+def test_the_cache_key_names_device_dtype_and_library_versions(checkpoint, tmp_path, monkeypatch):
+    import importlib.metadata
+
+    import transformers
+
+    real = importlib.metadata.version
+    samples = lambda: [make_sample("ep0", [1, 2])]  # noqa: E731
+    first = DepthStage(config_for(checkpoint), tmp_path / "cache")
+    list(first.process(samples()))
+    variant = first.space.variant
+    assert f"/cpu/fp32/torch-{real('torch')}/transformers-{transformers.__version__}" in variant
+    first.close()
+
+    monkeypatch.setattr(importlib.metadata, "version",
+                        lambda name: "99.0" if name == "transformers" else real(name))
+    upgraded = DepthStage(config_for(checkpoint), tmp_path / "cache")
+    list(upgraded.process(samples()))
+    assert upgraded.stats["computed"] == 2 and upgraded.stats["cache_hits"] == 0  # never another version's entry
+    upgraded.close()
