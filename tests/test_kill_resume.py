@@ -68,18 +68,31 @@ def progress(out: Path) -> int:
     return len(j.read_text().splitlines()) if j.exists() else 0
 
 
-def run_to_end(ctx, data, out, cache) -> float:
-    """An uninterrupted build; returns its duration."""
+def run_to_end(ctx, data, out, cache) -> tuple[float, float]:
+    """An uninterrupted build; returns its duration and how long it spent writing shards (from
+    its first journal line to its last)."""
     t0 = time.monotonic()
     proc = start(ctx, data, out, cache)
-    proc.join(240)
+    first = last = None
+    lines = 0
+    while proc.exitcode is None:
+        if progress(out) > lines:
+            lines = progress(out)
+            last = time.monotonic()
+            first = first or last
+        proc.join(0.01)
     assert proc.exitcode == 0
-    return time.monotonic() - t0
+    return time.monotonic() - t0, (last - first) if first else 0.0
 
 
-def kill_at(ctx, data, out, cache, delay: float) -> bool:
-    """Start a (resuming) build, kill -9 it ``delay`` s after its start; True if it was killed."""
+def kill_at(ctx, data, out, cache, delay: float, after_progress: bool) -> bool:
+    """Start a (resuming) build and kill -9 it ``delay`` s after its start, or (``after_progress``)
+    ``delay`` s after it journals its first new shard; True if it was still running."""
+    before = progress(out)
     proc = start(ctx, data, out, cache)
+    if after_progress:
+        while proc.exitcode is None and progress(out) == before:
+            proc.join(0.01)
     proc.join(delay)
     killed = proc.exitcode is None
     if killed:
@@ -96,34 +109,40 @@ def shard_bytes(out: Path) -> dict[str, bytes]:
     return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted((out / "shards").glob("*"))}
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(480)
 def test_ten_kills_then_resume_give_the_uninterrupted_bytes(tmp_path, ctx):
-    for i in range(6):
-        write_video(tmp_path / "in" / f"clip{i}.mp4", 24 + 4 * i, fps=20, size=(32, 48))
+    n = 12
+    for i in range(n):
+        write_video(tmp_path / "in" / f"clip{i:02d}.mp4", 60 + 2 * i, fps=20, size=(32, 48))
     (tmp_path / "in" / "bad.mp4").write_bytes(b"not a video")  # a skip must survive resumes too
     model = save_tiny_checkpoint(tmp_path / "model")
     data = pipeline_dict(
         tmp_path / "in", frames={"size": 32}, pairs={"per_episode": 2}, shards={"max_bytes": 1024},
-        depth={"model": str(model), "resolution": 28, "batch_size": 4, "device": "cpu", "threads": 1},
+        depth={"model": str(model), "resolution": 56, "batch_size": 4, "device": "cpu", "threads": 1},
     )
     ref, out = tmp_path / "ref", tmp_path / "killed"
-    duration = run_to_end(ctx, data, ref, tmp_path / "cache-ref")
+    duration, writing = run_to_end(ctx, data, ref, tmp_path / "cache-ref")
 
+    # Half the moments anywhere in a run (start-up, listing, model load included), half while it
+    # writes shards and runs depth: the part a kill most often breaks.
     rng = random.Random(SEED)
     runs = []
-    for _ in range(KILLS):
-        delay = rng.uniform(0, duration)
-        runs.append((round(delay, 2), kill_at(ctx, data, out, tmp_path / "cache", delay), progress(out)))
+    for i in range(KILLS):
+        after = i % 2 == 0
+        # After progress: a slice of the writing phase, so the kills spread over the whole build.
+        delay = rng.uniform(0, 2 * writing / KILLS) if after else rng.uniform(0, duration)
+        runs.append((round(delay, 2), after, kill_at(ctx, data, out, tmp_path / "cache", delay, after), progress(out)))
     run_to_end(ctx, data, out, tmp_path / "cache")
-    killed = sum(k for _, k, _ in runs)
-    print(f"kill runs (delay s, killed, journal lines after): {runs}; uninterrupted build {duration:.1f} s")
-    assert killed >= KILLS // 2, f"only {killed} of {KILLS} runs were still going when killed: {runs}"
+    print(f"kill runs (delay s, after progress, killed, journal lines after): {runs}; "
+          f"uninterrupted build {duration:.1f} s, {writing:.1f} s of it writing")
+    mid = [r for r in runs if r[2] and 0 < r[3] < n]
+    assert len(mid) >= 3, f"too few kills landed mid-build: {runs}"
 
     assert shard_bytes(out) == shard_bytes(ref)
     m, _ = load_manifest(out)
     r, _ = load_manifest(ref)
     ids = [ep.meta["episode_id"] for s in m.shards for ep in iter_shard(out / s.path)]
-    assert sorted(ids) == sorted(f"clip{i}.mp4" for i in range(6)) and len(set(ids)) == len(ids)
+    assert sorted(ids) == sorted(f"clip{i:02d}.mp4" for i in range(n)) and len(set(ids)) == len(ids)
     assert [s.episode for s in m.report.skipped] == ["bad.mp4"] and m.sources[0].skipped == 1
     # Everything but the run's own depth counters (cold vs partly warm) is identical.
     a, b = m.model_dump(), r.model_dump()
