@@ -113,12 +113,12 @@ def shard_bytes(out: Path) -> dict[str, bytes]:
 def test_ten_kills_then_resume_give_the_uninterrupted_bytes(tmp_path, ctx):
     n = 12
     for i in range(n):
-        write_video(tmp_path / "in" / f"clip{i:02d}.mp4", 60 + 2 * i, fps=20, size=(32, 48))
+        write_video(tmp_path / "in" / f"clip{i:02d}.mp4", 36 + 2 * i, fps=20, size=(32, 48))
     (tmp_path / "in" / "bad.mp4").write_bytes(b"not a video")  # a skip must survive resumes too
     model = save_tiny_checkpoint(tmp_path / "model")
     data = pipeline_dict(
         tmp_path / "in", frames={"size": 32}, pairs={"per_episode": 2}, shards={"max_bytes": 1024},
-        depth={"model": str(model), "resolution": 56, "batch_size": 4, "device": "cpu", "threads": 1},
+        depth={"model": str(model), "resolution": 28, "batch_size": 4, "device": "cpu", "threads": 1},
     )
     ref, out = tmp_path / "ref", tmp_path / "killed"
     duration, writing = run_to_end(ctx, data, ref, tmp_path / "cache-ref")

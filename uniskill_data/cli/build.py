@@ -13,7 +13,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count(), help="parallel episode workers (default: cores)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a pipeline key, e.g. --set pairs.per_episode=4 --set sources.0.path=/data")
-    p.add_argument("--overwrite", action="store_true", help="discard an existing build in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing build in --out (deletes only files uniskill-data wrote)")
     p.add_argument("--cache", default=None, help="depth cache directory (default: $UNISKILL_CACHE/depth, else ~/.cache/uniskill-data/depth)")
     p.add_argument("--engine", default="embedded", choices=["embedded"], help="execution engine")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
