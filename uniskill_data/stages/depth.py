@@ -7,8 +7,11 @@ frame to [0, 1] as the official UniSkill code does, quantised to a 16-bit grey P
 
 The stage runs in one place, the build's main process, and feeds the shard writers: a model per
 worker process would multiply its memory (weights plus activations) and make the workers fight
-over the same cores or GPU. Frames are batched across episodes; only cache misses reach the
-model, and each unique frame is inferred once per build however many episodes or pairs use it.
+over the same cores or GPU. Frames are gathered across episodes into steps of ``batch_size``, but
+the model sees one frame per forward pass, so a frame's stored depth never depends on its batch
+(see ``DepthModel.infer``). Only cache misses reach the model, and each unique frame is inferred
+once per build however many episodes or pairs use it. Maps wait for their sample in a spool file
+(shards/spool.py), so a long episode is never held in memory.
 The model is loaded on the first miss, so a fully warm rebuild never loads it.
 """
 
