@@ -1,4 +1,6 @@
-"""``uniskill-data inspect DIR --save FILE.rrd [--limit N] [--spawn | --serve]``"""
+"""``uniskill-data inspect DIR --save FILE.rrd [--limit N] [--source NAME] [--episode ID] [--spawn | --serve]``
+
+The recording comes with a layout built around one pair (``viz/blueprint.py``)."""
 
 from __future__ import annotations
 
@@ -14,6 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save", metavar="FILE.rrd", type=output_file(".rrd"),
                    help="write a Rerun recording to this file (.rrd; its folder must exist)")
     p.add_argument("--limit", type=nonnegative_int, default=20, help="log at most N episodes (default 20; 0 = all)")
+    p.add_argument("--source", metavar="NAME", help="only the episodes of this source (its name in the manifest)")
+    p.add_argument("--episode", metavar="ID",
+                   help="only this episode (its episode id; the pair views show it); with --source, of that source")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true", help="open a local Rerun viewer")
     g.add_argument("--serve", action="store_true", help="serve over gRPC for a remote viewer (Ctrl-C to stop)")
@@ -26,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not (args.save or args.spawn or args.serve):
         raise UniskillError("inspect needs --save FILE.rrd, --spawn or --serve")
-    counts = export(args.dataset, args.save, limit=args.limit or None, spawn=args.spawn, serve=args.serve)
+    counts = export(args.dataset, args.save, limit=args.limit or None, spawn=args.spawn, serve=args.serve,
+                    source=args.source, episode=args.episode)
     where = f" to {args.save}" if args.save else ""
     print(f"logged {counts['episodes']} episodes and {counts['pairs']} pairs{where}")
     if args.serve:

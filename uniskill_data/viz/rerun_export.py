@@ -1,4 +1,5 @@
-"""Log a built dataset to Rerun, straight from the shards.
+"""Log a built dataset to Rerun, straight from the shards, with the pair layout of
+``viz/blueprint.py``.
 
 Entity layout (one recording, application id ``uniskill-data``)::
 
@@ -6,82 +7,154 @@ Entity layout (one recording, application id ``uniskill-data``)::
                                      ``time`` (seconds) timelines, JPEG/PNG bytes as stored
     episodes/<source>/<n>/depth      the depth map, when the dataset has one
     episodes/<source>/<n>/info       TextDocument: episode id, camera, embodiment, fps, language
-    pairs/<source>/<n>/frame_t       each pair's two frames, on the ``pair`` timeline ...
-    pairs/<source>/<n>/frame_tk
-    pairs/<source>/<n>/k_seconds     ... with k as scalars (k_frames too) and a text summary
+    pairs/<source>/<n>/frame_t       each pair's two frames, on the ``pair`` timeline (and at
+    pairs/<source>/<n>/frame_tk      its anchor on ``frame`` and ``time``) ...
+    pairs/<source>/<n>/depth_t       ... their depth maps, when the dataset has them ...
+    pairs/<source>/<n>/depth_tk
+    pairs/<source>/<n>/k_seconds     ... with k as scalars (k_frames too) and the pair's facts
     pairs/<source>/<n>/k_frames
     pairs/<source>/<n>/info
     dataset/manifest                 TextDocument: the summary of the manifest
+    dataset/hist/<source>/k_seconds        BarChart: the k histogram of the source (manifest)
+    dataset/hist/<source>/episode_seconds  BarChart: its episode-length histogram
 
-Frames are logged as ``EncodedImage`` with the stored bytes: nothing is decoded or re-encoded.
+``<n>`` is the episode's position within its source in the dataset (shard order), so it is the
+same whether or not ``--source`` / ``--episode`` narrowed the recording. Frames are logged as
+``EncodedImage`` with the stored bytes: nothing is decoded or re-encoded.
 """
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterator
 from pathlib import Path
 
-from uniskill_data.shards.manifest import load_manifest
-from uniskill_data.shards.reader import iter_shard
+from uniskill_data.errors import UniskillError
+from uniskill_data.shards.manifest import Histogram, Manifest, load_manifest
+from uniskill_data.shards.reader import StoredEpisode, iter_shard
 from uniskill_data.summary import summarize
+from uniskill_data.viz.blueprint import Selection, build_blueprint
 
 _MEDIA = {"jpg": "image/jpeg", "png": "image/png"}
+_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 
 
 def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
 
 
-def log_dataset(rec, dataset: str | Path, limit: int | None = None) -> dict:
-    """Log up to ``limit`` episodes of ``dataset`` to the recording stream ``rec``."""
-    import rerun as rr
-
-    manifest, root = load_manifest(dataset)
-    rec.log("dataset/manifest", rr.TextDocument(summarize(manifest, root), media_type="text/plain"), static=True)
-    episodes = pairs = 0
-    per_source: dict[str, int] = {}
-    pair_counter = 0
+def select_episodes(manifest: Manifest, root: Path, *, source: str | None = None, episode: str | None = None,
+                    limit: int | None = None) -> Iterator[tuple[int, StoredEpisode]]:
+    """(n, episode) in shard order, narrowed by source name and episode id, at most ``limit``."""
+    names = [s.name for s in manifest.sources]
+    if source is not None and source not in names:
+        raise UniskillError(f"--source {source}: no such source in {root}; its sources: {', '.join(names)}")
+    seen: dict[str, int] = {}
+    taken = 0
     for shard in manifest.shards:
         for ep in iter_shard(root / shard.path, shard.path):
-            if limit is not None and episodes >= limit:
-                return {"episodes": episodes, "pairs": pairs}
-            meta = ep.meta
-            src = _safe(meta["source"])
-            n = per_source.get(src, 0)
-            per_source[src] = n + 1
-            base = f"episodes/{src}/{n}"
-            media = _MEDIA[meta["frame_format"]]
-            rec.log(f"{base}/info", rr.TextDocument(_episode_text(meta, shard.path), media_type="text/markdown"), static=True)
-            depth = ep.per_frame.get("depth.png")
-            for i, blob in enumerate(ep.frames):
-                rec.set_time("frame", sequence=int(meta["source_indices"][i]))
-                rec.set_time("time", duration=float(meta["timestamps"][i]))
-                rec.log(f"{base}/frame", rr.EncodedImage(contents=blob, media_type=media))
-                if depth is not None:
-                    rec.log(f"{base}/depth", rr.EncodedDepthImage(blob=depth[i], media_type="image/png", meter=65535.0))
-            rec.reset_time()
-            for t, j in meta["pairs"]:
-                rec.set_time("pair", sequence=pair_counter)
-                pair_counter += 1
-                pbase = f"pairs/{src}/{n}"
-                ts = meta["timestamps"]
-                k_s = ts[j] - ts[t]
-                k_f = meta["source_indices"][j] - meta["source_indices"][t]
-                rec.log(f"{pbase}/frame_t", rr.EncodedImage(contents=ep.frames[t], media_type=media))
-                rec.log(f"{pbase}/frame_tk", rr.EncodedImage(contents=ep.frames[j], media_type=media))
-                rec.log(f"{pbase}/k_seconds", rr.Scalars(k_s))
-                rec.log(f"{pbase}/k_frames", rr.Scalars(float(k_f)))
-                rec.log(
-                    f"{pbase}/info",
-                    rr.TextDocument(
-                        f"t={meta['source_indices'][t]} k={k_f} frames ({k_s:.3f} s)\n"
-                        f"source={meta['source']} embodiment={meta['embodiment']} episode={meta['episode_id']}",
-                        media_type="text/plain",
-                    ),
-                )
-                pairs += 1
-            rec.reset_time()
-            episodes += 1
-    return {"episodes": episodes, "pairs": pairs}
+            if limit is not None and taken >= limit:
+                return
+            src = ep.meta["source"]
+            n = seen.get(src, 0)
+            seen[src] = n + 1
+            if (source is None or src == source) and (episode is None or ep.meta["episode_id"] == episode):
+                taken += 1
+                yield n, ep
+
+
+def _selection(n: int, ep: StoredEpisode) -> Selection:
+    src = _safe(ep.meta["source"])
+    return Selection(f"pairs/{src}/{n}", f"episodes/{src}/{n}", "depth.png" in ep.per_frame)
+
+
+def _bars(hist: Histogram):
+    """A manifest histogram as BarChart arguments: the bins up to the last non-empty one; the
+    open-ended last bin (edge 1e9) drawn as wide as the one before it."""
+    counts = list(hist.counts)
+    while counts and counts[-1] == 0:
+        counts.pop()
+    edges = hist.edges[: len(counts) + 1]
+    widths = [b - a for a, b in zip(edges, edges[1:])]
+    if len(widths) > 1 and edges[-1] >= 1e9:
+        widths[-1] = widths[-2]
+    return counts, edges[: len(counts)], widths
+
+
+def log_manifest(rec, manifest: Manifest, root: Path) -> None:
+    import rerun as rr
+
+    rec.log("dataset/manifest", rr.TextDocument(summarize(manifest, root), media_type="text/plain"), static=True)
+    for i, s in enumerate(manifest.sources):
+        color = _COLORS[i % len(_COLORS)]
+        for name, hist in (("k_seconds", s.k_seconds_hist), ("episode_seconds", s.duration_hist)):
+            if hist is None:
+                continue
+            counts, left, widths = _bars(hist)
+            if counts:
+                # x = each bin's centre (seconds), as wide as the bin.
+                centers = [a + w / 2 for a, w in zip(left, widths)]
+                rec.log(f"dataset/hist/{_safe(s.name)}/{name}",
+                        rr.BarChart(counts, abscissa=centers, widths=widths, color=color), static=True)
+
+
+def log_episode(rec, n: int, ep: StoredEpisode, pair_counter: int) -> int:
+    """Log one episode and its pairs; returns the number of pairs."""
+    import rerun as rr
+
+    meta = ep.meta
+    src = _safe(meta["source"])
+    base, pbase = f"episodes/{src}/{n}", f"pairs/{src}/{n}"
+    media = _MEDIA[meta["frame_format"]]
+    ts, idx = meta["timestamps"], meta["source_indices"]
+    rec.log(f"{base}/info", rr.TextDocument(_episode_text(meta, ep.shard), media_type="text/markdown"), static=True)
+    depth = ep.per_frame.get("depth.png")
+
+    def depth_image(i: int):
+        return rr.EncodedDepthImage(blob=depth[i], media_type="image/png", meter=65535.0)
+
+    for i, blob in enumerate(ep.frames):
+        rec.set_time("frame", sequence=int(idx[i]))
+        rec.set_time("time", duration=float(ts[i]))
+        rec.log(f"{base}/frame", rr.EncodedImage(contents=blob, media_type=media))
+        if depth is not None:
+            rec.log(f"{base}/depth", depth_image(i))
+    rec.reset_time()
+    for p, (t, j) in enumerate(meta["pairs"]):
+        rec.set_time("pair", sequence=pair_counter + p)
+        # Also at the anchor's own time, so on `time` the k series marks every anchor of the
+        # episode strip and the pair panes follow the episode as it plays.
+        rec.set_time("frame", sequence=int(idx[t]))
+        rec.set_time("time", duration=float(ts[t]))
+        k_s = ts[j] - ts[t]
+        k_f = idx[j] - idx[t]
+        rec.log(f"{pbase}/frame_t", rr.EncodedImage(contents=ep.frames[t], media_type=media))
+        rec.log(f"{pbase}/frame_tk", rr.EncodedImage(contents=ep.frames[j], media_type=media))
+        if depth is not None:
+            rec.log(f"{pbase}/depth_t", depth_image(t))
+            rec.log(f"{pbase}/depth_tk", depth_image(j))
+        rec.log(f"{pbase}/k_seconds", rr.Scalars(k_s))
+        rec.log(f"{pbase}/k_frames", rr.Scalars(float(k_f)))
+        rec.log(f"{pbase}/info", rr.TextDocument(pair_text(meta, t, j, p), media_type="text/markdown"))
+    rec.reset_time()
+    return len(meta["pairs"])
+
+
+def pair_text(meta: dict, t: int, j: int, p: int) -> str:
+    """The pair facts: where it comes from and how far apart its frames are."""
+    ts, idx = meta["timestamps"], meta["source_indices"]
+    rows = [
+        ("pair", f"{p + 1} of {len(meta['pairs'])} in this episode"),
+        ("source", meta["source"]),
+        ("embodiment", meta["embodiment"]),
+        ("episode", meta["episode_id"]),
+        ("camera", meta["camera"]),
+        ("t", f"frame {idx[t]} ({ts[t]:.3f} s)"),
+        ("t+k", f"frame {idx[j]} ({ts[j]:.3f} s)"),
+        ("k", f"{idx[j] - idx[t]} frames, {ts[j] - ts[t]:.3f} s"),
+        ("language", meta.get("language") or ""),
+    ]
+    return "\n".join(f"- **{k}**: {v}" for k, v in rows)
 
 
 def _episode_text(meta: dict, shard: str) -> str:
@@ -102,8 +175,18 @@ def _episode_text(meta: dict, shard: str) -> str:
 
 
 def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | None = None,
-           spawn: bool = False, serve: bool = False) -> dict:
+           spawn: bool = False, serve: bool = False, source: str | None = None,
+           episode: str | None = None) -> dict:
+    """Log ``dataset`` (narrowed by ``source`` / ``episode``, at most ``limit`` episodes) to the
+    chosen sinks, with the pair blueprint. Returns {episodes, pairs[, url]}."""
     import rerun as rr
+
+    manifest, root = load_manifest(dataset)
+    chosen = select_episodes(manifest, root, source=source, episode=episode, limit=limit)
+    first = next(chosen, None)
+    if first is None and (source or episode):
+        what = " ".join(x for x in (f"--source {source}" if source else "", f"--episode {episode}" if episode else "") if x)
+        raise UniskillError(f"{what}: no such episode in {root}")
 
     rec = rr.RecordingStream("uniskill-data", recording_id=str(Path(dataset).resolve()))
     # All sinks at once: each of rec.save / spawn / serve_grpc alone *replaces* the others.
@@ -119,7 +202,14 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
         counts["url"] = server.uri
         sinks.append(server)
     rec.set_sinks(*sinks)
-    counts.update(log_dataset(rec, dataset, limit))
+    # Sent first, so a live viewer lays the data out as it arrives; it goes to every sink.
+    rec.send_blueprint(build_blueprint(_selection(*first) if first else None))
+    log_manifest(rec, manifest, root)
+    episodes = pairs = 0
+    for n, ep in itertools.chain([first] if first else [], chosen):
+        pairs += log_episode(rec, n, ep, pairs)
+        episodes += 1
+    counts.update(episodes=episodes, pairs=pairs)
     rec.flush()
     if not (spawn or serve):
         rec.disconnect()
