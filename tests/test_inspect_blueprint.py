@@ -24,13 +24,18 @@ def blueprint_views(rrd) -> tuple[dict[str, tuple[str, str]], dict, list]:
         for col in batch.schema.names:
             values = [v for v in batch.column(col).to_pylist() if v]
             if values and ":" in col:
-                row[col.rsplit(":", 1)[1]] = values[-1][0] if isinstance(values[-1], list) else values[-1]
-    views = {}
+                last = values[-1]  # one row; a list component keeps its whole list under "<name>[]"
+                key = col.rsplit(":", 1)[1]
+                row[key] = last[0] if isinstance(last, list) else last
+                row[key + "[]"] = last
+    views, queries = {}, {}
     for path, row in rows.items():
         if path.startswith("/view/") and "display_name" in row:
             views[row["display_name"]] = (row["class_identifier"], row.get("space_origin", ""))
+            queries[row["display_name"]] = rows.get(path + "/ViewContents", {}).get("query[]")
     panel = rows.get("/time_panel", {})
     paths = sorted({c.entity_path for c in reader.stream()})
+    blueprint_views.queries = queries  # the last read's view contents, for the tests that check them
     return views, panel, paths
 
 
@@ -75,6 +80,9 @@ def test_recording_carries_the_pair_blueprint(two_sources, tmp_path, capsys):
         assert expected[name][1] in paths, name
     for src in ("human_prompt", "ssv2_clip"):
         assert f"/dataset/hist/{src}/k_seconds" in paths and f"/dataset/hist/{src}/episode_seconds" in paths
+    # The bar charts list each source's entity: a `*` inside an entity filter matches nothing.
+    assert "$origin/ssv2_clip/k_seconds" in str(blueprint_views.queries["k (s) per source"])
+    assert "$origin/human_prompt/episode_seconds" in str(blueprint_views.queries["episode length (s) per source"])
     # The documented entity paths are still there.
     for p in ("/episodes/ssv2_clip/0/frame", "/episodes/ssv2_clip/0/info", "/pairs/ssv2_clip/0/frame_tk",
               "/pairs/ssv2_clip/0/k_frames", "/pairs/ssv2_clip/0/info"):

@@ -34,16 +34,19 @@ def view_names(depth: bool) -> list[str]:
     return [*PAIR_VIEWS, *(DEPTH_VIEWS if depth else ()), FACTS, STRIP, ANCHORS, MANIFEST, K_HIST, LEN_HIST]
 
 
-def build_blueprint(sel: Selection | None):
-    """The blueprint for a recording whose pair views show ``sel`` (None: the dataset views only)."""
+def build_blueprint(sel: Selection | None, sources: list[str]):
+    """The blueprint for a recording whose pair views show ``sel`` (None: the dataset views only);
+    ``sources``: the entity names of the dataset's sources (their histograms)."""
     import rerun as rr
     import rerun.blueprint as rrb
 
     dataset = rrb.Vertical(
         rrb.TextDocumentView(origin="dataset/manifest", contents="$origin", name=MANIFEST),
         rrb.Horizontal(
-            rrb.BarChartView(origin="dataset/hist", contents="$origin/*/k_seconds", name=K_HIST),
-            rrb.BarChartView(origin="dataset/hist", contents="$origin/*/episode_seconds", name=LEN_HIST),
+            # Listed one by one: an entity filter has no wildcard inside a path, only a `/**` tail.
+            rrb.BarChartView(origin="dataset/hist", contents=[f"$origin/{s}/k_seconds" for s in sources], name=K_HIST),
+            rrb.BarChartView(origin="dataset/hist", contents=[f"$origin/{s}/episode_seconds" for s in sources],
+                             name=LEN_HIST),
         ),
         row_shares=[3, 2],
         name="dataset",

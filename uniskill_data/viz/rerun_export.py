@@ -203,7 +203,7 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
         sinks.append(server)
     rec.set_sinks(*sinks)
     # Sent first, so a live viewer lays the data out as it arrives; it goes to every sink.
-    rec.send_blueprint(build_blueprint(_selection(*first) if first else None))
+    rec.send_blueprint(build_blueprint(_selection(*first) if first else None, [_safe(s.name) for s in manifest.sources]))
     log_manifest(rec, manifest, root)
     episodes = pairs = 0
     for n, ep in itertools.chain([first] if first else [], chosen):
