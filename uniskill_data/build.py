@@ -21,10 +21,12 @@ from uniskill_data.build_task import make_sources
 from uniskill_data.config import PipelineConfig
 from uniskill_data.errors import BuildError, ShardError
 from uniskill_data.shards.layout import JOURNAL, MANIFEST, SHARD_DIR
-from uniskill_data.shards.manifest import Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
+from uniskill_data.shards.manifest import FilterCounts, Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
 from uniskill_data.stats import BuildStats
+from uniskill_data.curation.counts import filter_report, split_holdout
+from uniskill_data.stages.filters.duplicates import DuplicateIndex
 
 log = logging.getLogger(__name__)
 
@@ -158,6 +160,7 @@ def run_build(
     )
     skipped: list[tuple[int, SkipEntry]] = []  # (unit, entry), in unit order
     depth_counts = {"frames": 0, "computed": 0, "cache_hits": 0}
+    dedup = DuplicateIndex(cfg.filters.duplicates if cfg.filters else None)
     start, shards = 0, []
     if resumed:
         last = resumed[-1]
@@ -165,6 +168,7 @@ def run_build(
         stats = BuildStats.from_json(last["stats"])
         skipped = [(u, SkipEntry.model_validate(e)) for u, e in last["skipped"]]
         depth_counts = dict(last.get("depth") or depth_counts)
+        dedup = DuplicateIndex(dedup.cfg, last.get("dedup"))
         shards = [ShardInfo(**line["shard"]) for line in resumed if line.get("shard")]
         if start == len(refs) and (out / MANIFEST).exists():
             try:
@@ -215,6 +219,7 @@ def run_build(
             "stats": stats.to_json(),
             "skipped": [(u, e.model_dump(mode="json")) for u, e in skipped],
             "depth": dict(depth_counts),
+            "dedup": dedup.state(),
         }
 
     show = sys.stderr.isatty() if progress is None else progress
@@ -225,6 +230,11 @@ def run_build(
         for sample in stream:
             settle_skips()
             unit, source_index, _ = outcomes.popleft()
+            dup = dedup.check(sample.meta["source"], sample.meta["episode_id"], (sample.meta.get("filters") or {}).get("phash"))
+            if dup is not None:  # in build order, so the first copy is kept at any worker count
+                skipped.append((unit, SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)))
+                stats.add_skip(source_index)
+                continue
             writer.write(sample)
             stats.add_episode(source_index, sample)
             for k in depth_counts:
@@ -250,7 +260,10 @@ def run_build(
     all_skips = [e for _, e in listing_skips] + [e for _, e in skipped]
     if not shards:
         _fail_all(out, [(0, e) for e in all_skips], "every input failed")
-    report = Report(inputs=len(refs) + len(listing_skips), skipped=all_skips)
+    real_skips, held_out = split_holdout(all_skips)
+    report = Report(inputs=len(refs) + len(listing_skips), skipped=real_skips, holdout=held_out)
+    if cfg.filters is not None:
+        report.filters = {k: FilterCounts(**v) for k, v in filter_report(stats.sources, all_skips).items()}
     if cfg.depth is not None:
         # Counted per written episode (and journaled), so a resumed build reports all its frames.
         report.depth = depth_counts

@@ -7,6 +7,7 @@ import logging
 from dataclasses import dataclass
 
 from uniskill_data.config import PipelineConfig
+from uniskill_data.curation.episode import curated
 from uniskill_data.errors import SourceError
 from uniskill_data.shards.sample import EpisodeSample
 from uniskill_data.sources import Source, source_class
@@ -37,7 +38,7 @@ class EpisodeTask:
     def __init__(self, cfg: PipelineConfig):
         self.sources = make_sources(cfg)
         self.encoders = [
-            EncodeEpisode(cfg.frames, cfg.pairs_for(o), kind=o.kind) for o in cfg.sources
+            curated(EncodeEpisode(cfg.frames, cfg.pairs_for(o), kind=o.kind), cfg) for o in cfg.sources
         ]
 
     @classmethod

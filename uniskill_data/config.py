@@ -13,6 +13,8 @@ from uniskill_data.errors import ConfigError
 from uniskill_data.overrides import apply_overrides, read_pipeline_file, resolve_paths  # noqa: F401 - apply_overrides re-exported
 from uniskill_data.sources import SourceOptions, source_class
 from uniskill_data.stages.depth import DepthConfig
+from uniskill_data.stages.filters.config import FiltersConfig
+from uniskill_data.curation.splits import HoldoutConfig, SplitsConfig
 
 
 class _Strict(BaseModel):
@@ -115,6 +117,10 @@ class PipelineConfig(_Strict):
     frames: FramesConfig = FramesConfig()
     shards: ShardsConfig = ShardsConfig()
     depth: DepthConfig | None = Field(default=None, description="Depth-Anything-V2 depth per stored frame.")
+    # Curation (README "Curation"): each absent by default, so a plain build is unchanged.
+    filters: FiltersConfig | None = Field(default=None, description="Frame, pair and episode filters.")
+    splits: SplitsConfig | None = Field(default=None, description="train/val/test by a stable hash of (source, group).")
+    holdout: HoldoutConfig | None = Field(default=None, description="Episodes built into no split (prompts).")
 
     @field_validator("sources", mode="before")
     @classmethod

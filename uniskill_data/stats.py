@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uniskill_data.curation.counts import add_episode_counts as add_filter_counts
 from uniskill_data.shards.manifest import Histogram, SourceStats
 from uniskill_data.shards.sample import EpisodeSample
 
@@ -45,6 +46,7 @@ class BuildStats:
             # Episodes a source kept with a caveat (e.g. droid "truncated"), counted per kind.
             counts = s.extra.setdefault("notices", {})
             counts[notice] = counts.get(notice, 0) + 1
+        add_filter_counts(s.extra, meta)
         depth = meta.get("depth")
         if depth and depth.get("frames"):
             # The raw (pre-normalisation) model output range: degenerate inputs show up here.

@@ -30,6 +30,9 @@ class ShardEntry(_Model):
     frames: int
     bytes: int
     sha256: str
+    composition: dict[str, dict[str, int]] | None = Field(
+        default=None, description="Pairs per source and split ({source: {train: n, ...}}); absent in older builds."
+    )
 
     @field_validator("path")
     @classmethod
@@ -76,10 +79,24 @@ class Totals(_Model):
     bytes: int
 
 
+class FilterCounts(_Model):
+    """One source's filter rejections, each under its reason."""
+
+    frames: dict[str, int] = Field(default_factory=dict, description="Frames marked bad, by reason (exposure, frozen).")
+    pairs: dict[str, int] = Field(
+        default_factory=dict, description="Candidate pairs rejected, by reason (exposure, frozen, scene_cut, static)."
+    )
+    episodes: dict[str, int] = Field(default_factory=dict, description="Episodes skipped, by reason.")
+    candidate_pairs: int = Field(default=0, description="Every pair a draw could give in the built episodes.")
+    kept_pairs: int = Field(default=0, description="Candidate pairs no filter rejects.")
+
+
 class Report(_Model):
-    inputs: int = Field(description="Episodes listed by the sources (built + skipped).")
+    inputs: int = Field(description="Episodes listed by the sources (built + skipped + held out).")
     skipped: list[SkipEntry] = Field(default_factory=list)
     depth: dict[str, int] | None = Field(default=None, description="{frames, computed, cache_hits}")
+    filters: dict[str, FilterCounts] | None = Field(default=None, description="Per source, when `filters:` is set.")
+    holdout: list[SkipEntry] = Field(default_factory=list, description="Held-out episodes (prompts), in no split.")
 
 
 class ToolInfo(_Model):

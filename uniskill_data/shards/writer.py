@@ -12,7 +12,7 @@ import io
 import json
 import os
 import tarfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +29,7 @@ class ShardInfo:
     frames: int = 0
     bytes: int = 0
     sha256: str = ""
+    composition: dict = field(default_factory=dict)  # source -> split -> pairs (the loader's splits and weights)
 
 
 def npy_bytes(arr: np.ndarray) -> bytes:
@@ -87,6 +88,9 @@ class ShardWriter:
         self._info.episodes += 1
         self._info.pairs += sample.num_pairs
         self._info.frames += sample.num_frames
+        by_split = self._info.composition.setdefault(sample.meta.get("source", ""), {})
+        split = sample.meta.get("split", "train")
+        by_split[split] = by_split.get(split, 0) + sample.num_pairs
 
     @property
     def shard_is_full(self) -> bool:

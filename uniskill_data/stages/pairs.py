@@ -21,11 +21,15 @@ which worker builds it, on the worker count, or on which other episodes are in t
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 
 import numpy as np
 
 from uniskill_data.config import PairsConfig
 from uniskill_data.errors import SourceError
+
+# A filter's verdict on pairs: vectorised over anchor and partner index arrays (stages/filters).
+PairOk = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 # Timestamps come from rational time bases; allow for float rounding at the range ends.
 _EPS = 1e-6
@@ -86,23 +90,48 @@ def fitting_partners(
     return j, ok
 
 
-def can_pair(ts: np.ndarray, first: int, k_range: tuple[float, float]) -> bool:
-    """Whether any anchor t >= first has a partner for some k in the range."""
+def can_pair(ts: np.ndarray, first: int, k_range: tuple[float, float], ok: PairOk | None = None) -> bool:
+    """Whether any anchor t >= first has a partner for some k in the range (that ``ok`` allows)."""
     if len(ts) < 2 or first >= len(ts):
         return False
     lo, hi = partner_window(ts, k_range)
-    return bool(np.any(lo[first:] <= hi[first:]))
+    if ok is None:
+        return bool(np.any(lo[first:] <= hi[first:]))
+    t, j = candidate_pairs(ts, first, k_range)
+    return bool(np.any(ok(t, j)))
+
+
+def candidate_pairs(ts: np.ndarray, first: int, k_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (t, j) a draw can give: anchors t >= first, partners in their window that fit
+    the k they are an offset of. What the filters count their rejections against."""
+    lo, hi = partner_window(ts, k_range)
+    anchors = np.arange(first, len(ts))
+    width = np.maximum(hi[anchors] - lo[anchors] + 1, 0)
+    t = np.repeat(anchors, width)
+    j = lo[t] + (np.arange(len(t)) - np.repeat(np.cumsum(width) - width, width))
+    if len(t) and k_range[0] == k_range[1]:
+        j_near, fit = fitting_partners(ts, t, k_range[0], k_range)
+        keep = fit & (j_near == j)
+        t, j = t[keep], j[keep]
+    return t.astype(np.int64), j.astype(np.int64)
 
 
 def draw_pairs(
-    ts: np.ndarray, first: int, k_range: tuple[float, float], count: int, rng: np.random.Generator
+    ts: np.ndarray,
+    first: int,
+    k_range: tuple[float, float],
+    count: int,
+    rng: np.random.Generator,
+    ok: PairOk | None = None,
 ) -> np.ndarray:
     """``count`` pairs (t, j) under the law above, as an (count, 2) int64 array in draw order.
-    The caller checks ``can_pair`` first; with no fitting pair at all this raises ValueError."""
+    ``ok`` (the filters' mask) removes pairs from what fits: a rejected pair is never drawn, and
+    the law holds over the pairs that remain. The caller checks ``can_pair`` first; with no
+    fitting pair at all this raises ValueError."""
     n = len(ts)
     if count <= 0:
         return np.zeros((0, 2), dtype=np.int64)
-    if not can_pair(ts, first, k_range):
+    if not can_pair(ts, first, k_range, ok):
         raise ValueError("no anchor has a partner in the k range")
     out = np.zeros((count, 2), dtype=np.int64)
     todo = np.arange(count)
@@ -115,15 +144,19 @@ def draw_pairs(
             if len(todo) == 0:
                 return out
             t = rng.integers(first, n, size=len(todo))
-            j, ok = fitting_partners(ts, t, ks[todo], k_range, half)
-            out[todo[ok], 0], out[todo[ok], 1] = t[ok], j[ok]
-            todo = todo[~ok]
+            j, fit = fitting_partners(ts, t, ks[todo], k_range, half)
+            if ok is not None:
+                fit &= ok(t, j)
+            out[todo[fit], 0], out[todo[fit], 1] = t[fit], j[fit]
+            todo = todo[~fit]
         redraw = []
         for i in todo:
-            j, ok = fitting_partners(ts, all_anchors, ks[i], k_range, half)
-            if ok.any():
-                pick = int(rng.integers(int(ok.sum())))
-                out[i] = all_anchors[ok][pick], j[ok][pick]
+            j, fit = fitting_partners(ts, all_anchors, ks[i], k_range, half)
+            if ok is not None:
+                fit &= ok(all_anchors, j)
+            if fit.any():
+                pick = int(rng.integers(int(fit.sum())))
+                out[i] = all_anchors[fit][pick], j[fit][pick]
             else:  # no anchor fits this k: the law is uniform over the k that fit
                 redraw.append(i)
         todo = np.asarray(redraw, dtype=np.int64)
@@ -152,7 +185,17 @@ class PairSampler:
     def __init__(self, config: PairsConfig):
         self.config = config
 
-    def sample(self, ts: np.ndarray, *, source: str, episode_id: str) -> np.ndarray:
+    def sample(self, ts: np.ndarray, *, source: str, episode_id: str, ok: PairOk | None = None) -> np.ndarray:
+        """``ok``: the filters' mask; pairs it rejects are never drawn (in stride and sliding
+        mode, the anchors whose pair it rejects are dropped)."""
+        pairs = self._sample(ts, source=source, episode_id=episode_id, ok=ok)
+        if ok is not None and self.config.mode != "per_episode" and len(pairs):
+            pairs = pairs[ok(pairs[:, 0], pairs[:, 1])]
+        if ok is not None and len(pairs) == 0:
+            raise SourceError("filtered (all pairs): every pair of this episode is rejected by the filters", episode=episode_id)
+        return pairs
+
+    def _sample(self, ts: np.ndarray, *, source: str, episode_id: str, ok: PairOk | None) -> np.ndarray:
         cfg = self.config
         ts = np.asarray(ts, dtype=np.float64)
         n = len(ts)
@@ -169,6 +212,10 @@ class PairSampler:
             valid = anchors[anchors + cfg.k_frames < n]
             if len(valid) == 0:
                 raise SourceError(self._too_short(ts), episode=episode_id)
+            if ok is not None and cfg.mode == "per_episode":
+                valid = valid[ok(valid, valid + cfg.k_frames)]
+                if len(valid) == 0:
+                    return np.zeros((0, 2), dtype=np.int64)
             if cfg.mode == "stride":
                 chosen = valid[(valid - first) % cfg.stride == 0]
                 chosen = chosen if len(chosen) else valid[:1]
@@ -179,6 +226,8 @@ class PairSampler:
 
         if not can_pair(ts, first, cfg.k_range):
             raise SourceError(self._too_short(ts), episode=episode_id)
+        if cfg.mode == "per_episode" and ok is not None and not can_pair(ts, first, cfg.k_range, ok):
+            return np.zeros((0, 2), dtype=np.int64)
         if cfg.mode == "stride":
             rows = []
             for t in anchors[:: cfg.stride]:
@@ -190,7 +239,7 @@ class PairSampler:
                 t = int(anchors[lo[anchors] <= hi[anchors]][0])
                 rows.append((t, draw_partner_for(ts, t, cfg.k_range, rng)))
             return np.asarray(rows, dtype=np.int64).reshape(-1, 2)
-        pairs = draw_pairs(ts, first, cfg.k_range, cfg.n_per_episode, rng)
+        pairs = draw_pairs(ts, first, cfg.k_range, cfg.n_per_episode, rng, ok)
         return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
     def _sliding(self, ts: np.ndarray, anchors: np.ndarray) -> np.ndarray:
