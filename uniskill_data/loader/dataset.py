@@ -34,6 +34,8 @@ from uniskill_data.shards.manifest import load_manifest
 from uniskill_data.shards.reader import StoredEpisode
 from uniskill_data.stages.pairs import can_pair, draw_pairs, episode_rng
 from uniskill_data.stages.transforms import decode_frame
+from uniskill_data.curation.mixture import SPLITS, composition, resolve_weights, source_sizes
+from uniskill_data.stages.filters.mask import mask_from_meta
 
 
 def _dist_rank_world() -> tuple[int, int]:
@@ -58,6 +60,10 @@ class PairDataset(IterableDataset):
         balance: Balance = "drop",
         spans: bool = False,
         max_open_shards: int = 64,
+        split: str | None = None,
+        weights: dict[str, float] | None = None,
+        temperature: float | None = None,
+        num_samples: int | None = None,
     ):
         if mode not in ("fixed", "random"):
             raise UniskillError(f"PairDataset mode must be 'fixed' or 'random', got {mode!r}")
@@ -88,6 +94,7 @@ class PairDataset(IterableDataset):
         self.balance = balance
         self.spans = spans
         self.max_open_shards = max(1, max_open_shards)
+        self._setup_curation(split, weights, temperature, num_samples)
         self._warn_if_unmixed()
         if not shuffle and len(self.manifest.shards) > self.max_open_shards:
             # Shuffled, a window of 64 shards is a random sample of them; in build order, it is
@@ -100,6 +107,77 @@ class PairDataset(IterableDataset):
         self.epoch = 0
         self._progress: dict | None = None
         self._resume: dict | None = None
+
+    # -- splits and mixture weights (README "Curation") ----------------------------------------
+    def _setup_curation(self, split, weights, temperature, num_samples) -> None:
+        if split is not None and split not in SPLITS:
+            raise UniskillError(f"PairDataset split must be one of {SPLITS} or None, got {split!r}")
+        self.data_split = split
+        self.weights: dict[str, float] | None = None
+        mixing = weights is not None or temperature is not None
+        if split is None and not mixing:
+            self._comps = None
+            if num_samples is not None:
+                raise UniskillError("PairDataset num_samples= defines an epoch only with weights= or temperature=")
+            return
+        self._comps = composition(self.manifest, "split=" if not mixing else "weights=")
+        sizes = source_sizes(self._comps, split)
+        if sum(sizes.values()) == 0:
+            raise UniskillError(f"PairDataset split={split!r}: {self.root} has no pairs in this split")
+        if mixing:
+            self.weights = resolve_weights(sizes, weights, temperature)
+            self.num_samples = sum(sizes.values()) if num_samples is None else int(num_samples)
+            if self.num_samples < 1:
+                raise UniskillError(f"PairDataset num_samples must be >= 1, got {num_samples}")
+        elif num_samples is not None:
+            raise UniskillError("PairDataset num_samples= defines an epoch only with weights= or temperature=")
+
+    def _count(self, shard, source: str | None = None) -> int:
+        """Pairs of a shard this loader reads: of its split (and one source), or all."""
+        if self._comps is None:
+            return shard.pairs
+        comp = shard.composition
+        items = comp.items() if source is None else [(source, comp.get(source, {}))]
+        return sum((sum(b.values()) if self.data_split is None else b.get(self.data_split, 0)) for _, b in items)
+
+    def _keep(self, source: str | None = None):
+        if self.data_split is None and source is None:
+            return None
+        split = self.data_split
+        return lambda meta: (split is None or meta.get("split", "train") == split) and (
+            source is None or meta.get("source") == source
+        )
+
+    def _weighted(self, split: Split) -> Iterator[PairRef]:
+        """``num_samples`` an epoch, split over ranks and workers; each sample's source drawn by
+        weight, and taken from that source's own pairs (this consumer's stripe of them, cycled
+        with a new order when they run out)."""
+        per_rank = self.num_samples // self.world_size if self.balance != "none" else -(
+            -(self.num_samples - split.rank) // self.world_size
+        )
+        mine = per_rank // split.workers + (split.worker < per_rank % split.workers)
+        names = list(self.weights)
+        p = np.asarray([self.weights[n] for n in names])
+        streams = {n: self._source_cycle(n, split) for n in names}
+        rng = episode_rng(self.seed, self.epoch, "mixture", split.rank, split.worker)
+        for i in rng.choice(len(names), size=mine, p=p):
+            yield next(streams[names[i]])
+
+    def _source_cycle(self, source: str, split: Split) -> Iterator[PairRef]:
+        for rnd in range(1 << 30):
+            order = episode_rng(self.seed, self.epoch, "mixture-shards", source, rnd).permutation(len(self.manifest.shards))
+            shards = [sh for sh in (self.manifest.shards[i] for i in order) if self._count(sh, source)]
+            total = sum(self._count(sh, source) for sh in shards)
+            sub = Split(split.rank, split.world, split.worker, split.workers, total, "none", len(shards), self.max_open_shards)
+            if len(sub.own(0, total)) == 0:
+                sub = Split(0, 1, 0, 1, total, "none", len(shards), self.max_open_shards)  # fewer pairs than consumers
+            got = False
+            refs = self._refs(sub, shards, lambda sh: self._count(sh, source), self._keep(source), ("mix", source, rnd))
+            for ref in self._filled(refs, sub):
+                got = True
+                yield ref
+            if not got:
+                raise UniskillError(f"PairDataset weights: source {source} gave no pairs")
 
     # -- checks ------------------------------------------------------------------------------
     def _warn_if_unmixed(self) -> None:
@@ -166,6 +244,8 @@ class PairDataset(IterableDataset):
 
     def __len__(self) -> int:
         """Pairs this rank yields per epoch (all ranks yield the same unless balance="none")."""
+        if self.weights is not None:
+            return self.num_samples // self.world_size
         return self._split(0, 1).rank_count()
 
     def split(self) -> Split:
@@ -174,9 +254,8 @@ class PairDataset(IterableDataset):
 
     def _split(self, worker: int, workers: int) -> Split:
         m = self.manifest
-        return Split(
-            self.rank, self.world_size, worker, workers, m.totals.pairs, self.balance, len(m.shards), self.max_open_shards
-        )
+        total = m.totals.pairs if self._comps is None else sum(self._count(s) for s in m.shards)
+        return Split(self.rank, self.world_size, worker, workers, total, self.balance, len(m.shards), self.max_open_shards)
 
     def shard_order(self) -> list:
         shards = list(self.manifest.shards)
@@ -217,7 +296,10 @@ class PairDataset(IterableDataset):
         return self._generate(split, start)
 
     def _generate(self, split: Split, start: int) -> Iterator[dict]:
-        refs = self._shuffled(self._filled(self._refs(split), split), split)
+        if self.weights is not None:
+            refs = self._shuffled(self._weighted(split), split)
+        else:
+            refs = self._shuffled(self._filled(self._refs(split), split), split)
         for n, ref in enumerate(refs, 1):
             if n <= start:  # resuming: the same draws, not decoded
                 continue
@@ -225,18 +307,21 @@ class PairDataset(IterableDataset):
             self._progress["yielded"] = n
             yield item
 
-    def _refs(self, split: Split) -> Iterator[PairRef | None]:
-        shards = self.shard_order()
-        starts = np.r_[0, np.cumsum([s.pairs for s in shards])]
-        mine = [(s, own) for s, start in zip(shards, starts) if len(own := split.own(int(start), s.pairs))]
+    def _refs(self, split: Split, shards=None, count_of=None, keep=None, salt=()) -> Iterator[PairRef | None]:
+        shards = self.shard_order() if shards is None else shards
+        count_of = count_of or self._count
+        keep = self._keep() if keep is None else keep
+        counts = [count_of(s) for s in shards]
+        starts = np.r_[0, np.cumsum(counts)]
+        mine = [(s, c, own) for s, c, start in zip(shards, counts, starts) if len(own := split.own(int(start), c))]
         for w0 in range(0, len(mine), self.max_open_shards):  # windows of this consumer's shards
             window = mine[w0 : w0 + self.max_open_shards]
             streams = [
-                shard_refs(self.root / s.path, s.path, own, s.pairs, self._pairs_of, with_depth=self.with_depth)
-                for s, own in window
+                shard_refs(self.root / s.path, s.path, own, c, self._pairs_of, with_depth=self.with_depth, keep=keep)
+                for s, c, own in window
             ]
-            rng = episode_rng(self.seed, self.epoch, "interleave", split.rank, split.worker, w0)
-            yield from interleave(streams, [len(own) for _, own in window], [s.path for s, _ in window], rng)
+            rng = episode_rng(self.seed, self.epoch, "interleave", split.rank, split.worker, w0, *salt)
+            yield from interleave(streams, [len(own) for _, _, own in window], [s.path for s, _, _ in window], rng)
 
     def _filled(self, refs: Iterator[PairRef | None], split: Split) -> Iterator[PairRef]:
         """Keep the planned count when an episode cannot give a pair for the requested k: each
@@ -283,17 +368,21 @@ class PairDataset(IterableDataset):
         ts = ep.timestamps
         rng = episode_rng(self.seed, self.epoch, "redraw", meta["source"], meta["episode_id"])
         first = int(meta.get("first_anchor", 0))
+        # The filters' verdicts, stored with the episode: a rejected pair is never redrawn.
+        mask = mask_from_meta(meta, ep.arrays, f"shard {ep.shard}: sample {ep.key}")
         k_frames = meta.get("k_frames") if self.k_range is None else None
         if k_frames:  # built with a fixed k in frames: only the anchor is redrawn
             anchors = np.arange(first, len(ts) - k_frames)
+            if mask is not None and len(anchors):
+                anchors = anchors[mask(anchors, anchors + k_frames)]
             if len(anchors) == 0:
                 return None
             t = rng.choice(anchors, size=count)
             return np.stack([t, t + k_frames], axis=1)
         k_range = self.k_range or tuple(meta.get("k_seconds") or self.manifest.k_range)
-        if not can_pair(ts, first, k_range):
+        if not can_pair(ts, first, k_range, mask):
             return None
-        return draw_pairs(ts, first, k_range, count, rng)
+        return draw_pairs(ts, first, k_range, count, rng, mask)
 
     def _materialise(self, ref: PairRef) -> dict:
         ctx, t, j = ref.ctx, ref.t, ref.j

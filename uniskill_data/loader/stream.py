@@ -65,12 +65,16 @@ def shard_refs(
     pairs_of: Callable[[StoredEpisode, int], np.ndarray | None],
     *,
     with_depth: bool,
+    keep: Callable[[dict], bool] | None = None,
 ) -> Iterator[PairRef | None]:
     """The references of one shard at the local ordinals ``own`` (sorted; a repeat allowed).
     ``pairs_of(ep, count)`` gives an episode's ``count`` pairs, or None when it cannot give
-    any (a requested k the episode is too short for): its ordinals then yield None."""
+    any (a requested k the episode is too short for): its ordinals then yield None. ``keep``
+    selects episodes by their metadata (a split, a source); ordinals count only theirs."""
     pos = idx = 0
     for ep in iter_shard(path, rel):
+        if keep is not None and not keep(ep.meta):
+            continue
         count = len(ep.meta.get("pairs") or [])
         hi = int(np.searchsorted(own, pos + count, side="left"))
         mine = own[idx:hi] - pos
