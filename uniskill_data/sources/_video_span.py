@@ -22,8 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from uniskill_data.config import DEFAULT_MAX_PIXELS
+from uniskill_data.episode import SizePlan
 from uniskill_data.errors import SourceError
 from uniskill_data.stages.limits import check_stream_pixels
+from uniskill_data.video import RGBFrames
 
 
 def decode_span(
@@ -34,6 +36,7 @@ def decode_span(
     tolerance_s: float,
     episode: str,
     max_pixels: int = DEFAULT_MAX_PIXELS,
+    resize_to: SizePlan | None = None,
 ) -> Iterator[np.ndarray]:
     """RGB frames whose absolute times (``pts * time_base``) match ``expected_s`` one to one.
 
@@ -56,6 +59,7 @@ def decode_span(
         stream = container.streams.video[0]
         check_stream_pixels(stream, max_pixels, path=str(path), episode=episode)
         stream.thread_type = "AUTO"
+        to_rgb = RGBFrames(resize_to)
         tb = float(stream.time_base)
         first = float(expected_s[0])
         if first > tolerance_s:
@@ -92,7 +96,7 @@ def decode_span(
                         path=str(path),
                         episode=episode,
                     )
-                yield frame.to_ndarray(format="rgb24")
+                yield to_rgb(frame)
                 n += 1
         except av.error.FFmpegError as exc:
             raise SourceError(f"decode failed after {n} frames: {exc}", path=str(path), episode=episode) from None

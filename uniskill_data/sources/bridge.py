@@ -61,6 +61,7 @@ STATE_KEYS_AUTO = ("full_state", "state")
 
 class BridgeOptions(SourceOptions):
     kind: str = "bridge"
+    default_embodiment = "widowx"  # every bridge dataset; `embodiment:` overrides
     camera_pattern = r"images\d+"
     camera_help = "images0, images1, ..."
     state_key: str | None = Field(

@@ -80,6 +80,18 @@ class LeRobotOptions(SourceOptions):
         "or lerobot (LeRobotDatasetMetadata).",
     )
 
+    @classmethod
+    def embodiment_from_dataset(cls, path: str | None) -> tuple[str | None, str]:
+        """``robot_type`` from ``meta/info.json``: LeRobot datasets name their robot there."""
+        info = Path(path or ".").expanduser() / "meta" / "info.json"
+        try:
+            robot = json.loads(info.read_text()).get("robot_type")
+        except (OSError, ValueError, AttributeError):
+            return None, f"no readable {info} to take robot_type from"
+        if isinstance(robot, str) and robot.strip() and robot.strip().lower() not in ("unknown", "none", "null"):
+            return robot.strip(), ""
+        return None, f"{info} has no robot_type"
+
 
 @dataclass(frozen=True)
 class _EpisodeMeta:
@@ -530,6 +542,8 @@ class LeRobotSource(Source):
         expected = from_s + ts
         tol = self.options.tolerance_s
         tasks = list(meta.tasks)
+        frames = PixelLimited(lambda max_pixels: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol,
+                                                             episode=eid, max_pixels=max_pixels))
         return Episode(
             id=eid,
             source=self.label,
@@ -537,8 +551,9 @@ class LeRobotSource(Source):
             camera=cam,
             fps=ds.fps,
             timestamps=ts - ts[0],
-            frames=PixelLimited(lambda max_pixels: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol,
-                                                               episode=eid, max_pixels=max_pixels)),
+            frames=frames,
+            scaled_frames=lambda plan: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol, episode=eid,
+                                                   max_pixels=frames.max_pixels, resize_to=plan),
             path=str(video),
             language="; ".join(tasks) if tasks else None,
             actions=rows.get(ACTION_KEY),
