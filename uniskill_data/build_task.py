@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uniskill_data.config import PipelineConfig
+from uniskill_data.curation.episode import curated
 from uniskill_data.errors import SourceError
 from uniskill_data.shards.sample import EpisodeSample
 from uniskill_data.shards.spool import SpoolWriter
@@ -42,7 +43,7 @@ class EpisodeTask:
     def __init__(self, cfg: PipelineConfig, spool_dir: str | Path | None = None):
         self.sources = make_sources(cfg)
         self.encoders = [
-            EncodeEpisode(cfg.frames, cfg.pairs_for(o), kind=o.kind) for o in cfg.sources
+            curated(EncodeEpisode(cfg.frames, cfg.pairs_for(o), kind=o.kind), cfg) for o in cfg.sources
         ]
         self.spool_dir = Path(spool_dir) if spool_dir is not None else None
 

@@ -13,7 +13,7 @@ import json
 import os
 import tarfile
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ class ShardInfo:
     frames: int = 0
     bytes: int = 0
     sha256: str = ""
+    composition: dict = field(default_factory=dict)  # source -> split -> pairs (the loader's splits and weights)
 
 
 def npy_bytes(arr: np.ndarray) -> bytes:
@@ -90,6 +91,9 @@ class ShardWriter:
         self._info.episodes += 1
         self._info.pairs += sample.num_pairs
         self._info.frames += sample.num_frames
+        by_split = self._info.composition.setdefault(sample.meta.get("source", ""), {})
+        split = sample.meta.get("split", "train")
+        by_split[split] = by_split.get(split, 0) + sample.num_pairs
 
     @property
     def shard_is_full(self) -> bool:
