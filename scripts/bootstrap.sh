@@ -72,6 +72,20 @@ if [ ! -f "$STAMP" ]; then
   flock -u 9
 fi
 
+# Bytecode, compiled once into the shared env. Where PYTHONDONTWRITEBYTECODE is set (it is on
+# some CI images) Python never writes .pyc files itself, so every fresh interpreter (each build
+# worker, each test subprocess) would recompile torch and friends from source: ~40 s each.
+if [ ! -f "$VENV/.uniskill-bytecode" ]; then
+  exec 9>"$VENV.lock"
+  flock 9
+  if [ ! -f "$VENV/.uniskill-bytecode" ]; then
+    log "compiling the shared environment's bytecode once (a few minutes)"
+    "$VENV/bin/python" -m compileall -q -j 0 "$VENV"/lib/python3.12/site-packages >/dev/null 2>&1 || true
+    touch "$VENV/.uniskill-bytecode"
+  fi
+  flock -u 9
+fi
+
 # Earlier versions installed the package itself into the shared env (editable); drop that.
 if ls "$VENV"/lib/python3.12/site-packages/__editable__*uniskill_data* >/dev/null 2>&1; then
   "$VENV/bin/uv" pip uninstall -q --python "$VENV/bin/python" uniskill-data >&2 || true
