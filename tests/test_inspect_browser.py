@@ -6,11 +6,13 @@ GPU-adapter fallback. UNISKILL_UPDATE_SCREENSHOT=1 also writes docs/inspect_blue
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -22,9 +24,7 @@ from tests.test_inspect_blueprint import two_sources  # noqa: F401 - the fixture
 from uniskill_data.cli import main
 
 CHROMIUM = Path("/usr/bin/chromium")
-SWIFTSHADER = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 LOCAL = ("127.0.0.1", "localhost")
-VIEWPORT = {"width": 1024, "height": 640}
 DEADLINE_S = 240  # the viewer under SwiftShader on a loaded 2-core machine; about 40 s unloaded
 # The only console errors allowed: the viewer finding no WebGPU adapter and falling back to WebGL.
 GPU_FALLBACK = ("adapter", "webgpu")
@@ -84,8 +84,6 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
     if not CHROMIUM.exists():
         pytest.skip(f"{CHROMIUM} is missing: `make test` installs Debian's chromium (scripts/bootstrap.sh)")
     import cv2
-    from playwright.sync_api import sync_playwright
-
     from uniskill_data.shards.manifest import load_manifest
     from uniskill_data.shards.reader import iter_shard
 
@@ -105,37 +103,59 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
     cmd = [str(exe), str(rrd), "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(web), "--port", str(grpc)]
     log = (tmp_path / "rerun.log").open("w")
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-    errors, external = [], []
+    shots, browser = tmp_path / "shots0", None
+    shown, why, png = False, "no screenshot taken", b""
     try:
         _wait_listening(web, proc, 30)
         url = f"http://127.0.0.1:{web}/?renderer=webgl&url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=SWIFTSHADER, timeout=30_000)
-            page = browser.new_page(viewport=VIEWPORT)
-
-            def local_only(route):
-                # Only localhost: anything else (web font, telemetry) is answered empty, never fetched.
-                if route.request.url.split("/")[2].split(":")[0] in LOCAL:
-                    route.continue_()
-                else:
-                    external.append(route.request.url)
-                    route.fulfill(status=200, body="", content_type="text/css")
-
-            page.route("**/*", local_only)
-            page.on("console", lambda msg: errors.append(msg.text) if msg.type == "error" else None)
-            page.on("pageerror", lambda exc: errors.append(f"page error: {exc}"))
-            page.goto(url, timeout=30_000)
-            end, shown, why = time.monotonic() + DEADLINE_S, False, "no screenshot taken"
+        # The browser runs in a process of its own (tests/browser_shots.py), polled here through
+        # the screenshots it writes: a hung browser can then only fail this test, never hang it.
+        for attempt in range(2):  # a browser that died before its first screenshot gets one retry
+            shots = tmp_path / f"shots{attempt}"
+            shots.mkdir()
+            blog = (tmp_path / f"browser{attempt}.log").open("w")
+            browser = subprocess.Popen(
+                [sys.executable, "-m", "tests.browser_shots", url, str(shots), str(DEADLINE_S)],
+                cwd=REPO, stdout=blog, stderr=subprocess.STDOUT, start_new_session=True,
+            )
+            end, seen = time.monotonic() + DEADLINE_S + 60, 0
             while not shown and time.monotonic() < end:
-                page.wait_for_timeout(3_000)
-                png = page.screenshot(timeout=90_000)
-                shown, why = _pair_row_shown(png, pairs)
+                files = sorted(shots.glob("shot-*.png"))
+                for f in files[seen:]:
+                    png = f.read_bytes()
+                    shown, why = _pair_row_shown(png, pairs)
+                    if shown:
+                        break
+                seen = len(files)
+                if shown:
+                    break
+                if browser.poll() is not None and seen == len(sorted(shots.glob("shot-*.png"))):
+                    why += f"; the browser process exited with {browser.returncode} (see {blog.name})"
+                    break
+                if seen == 0 and time.monotonic() > end - DEADLINE_S:  # no screenshot in 60 s: hung at start
+                    why = f"no screenshot within 60 s (see {blog.name})"
+                    break
+                time.sleep(1)
+            (shots / "stop").touch()
+            try:
+                browser.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(browser.pid, signal.SIGKILL)
+                browser.wait(10)
+            blog.close()
+            if shown or seen > 0:
+                break
+        if png:
             (tmp_path / "inspect_blueprint.png").write_bytes(png)
-            browser.close()
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)  # the wrapper script and the viewer binary it started
-        proc.wait(10)
+        for p in (browser, proc):  # the browser (and its driver), the rerun wrapper and its viewer binary
+            if p is not None and p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+            if p is not None:
+                p.wait(10)
         log.close()
+    errors = [json.loads(line) for line in (shots / "errors.jsonl").read_text().splitlines()] if (shots / "errors.jsonl").exists() else []
+    external = [json.loads(line) for line in (shots / "external.jsonl").read_text().splitlines()] if (shots / "external.jsonl").exists() else []
     if os.environ.get("UNISKILL_UPDATE_SCREENSHOT") == "1" and shown:
         (REPO / "docs" / "inspect_blueprint.png").write_bytes(png)
     assert shown, f"the pair row never showed a stored pair within {DEADLINE_S} s ({why}); see {tmp_path}"
