@@ -79,7 +79,7 @@ fi
 # The shared venv holds the locked dependencies only; `.venv` is a tiny per-clone venv whose
 # site-packages pulls in the shared one (a .pth running site.addsitedir) and this clone's source
 # (a path .pth), so two clones on one machine never fight over an editable install.
-OVERLAY_ID="2 $HASH $(pwd)"  # bump the leading number when the overlay layout changes
+OVERLAY_ID="3 $HASH $(pwd)"  # bump the leading number when the overlay layout changes
 if [ ! -f .venv/.uniskill-overlay ] || [ "$(cat .venv/.uniskill-overlay)" != "$OVERLAY_ID" ]; then
   rm -rf .venv.tmp
   "$PY" -m venv --without-pip .venv.tmp
@@ -87,6 +87,8 @@ if [ ! -f .venv/.uniskill-overlay ] || [ "$(cat .venv/.uniskill-overlay)" != "$O
   SHARED_SITE="$VENV/lib/python3.12/site-packages"
   echo "import site; site.addsitedir('$SHARED_SITE')" > "$SITE/00_uniskill_shared_env.pth"
   pwd > "$SITE/uniskill_data_clone.pth"
+  # training/ is a folder of trainers whose package is uniskill_training (never a plain `training`).
+  echo "$(pwd)/training" >> "$SITE/uniskill_data_clone.pth"
   # The guard matters: build workers are spawned processes that re-import the main module.
   cat > .venv.tmp/bin/uniskill-data <<PYEOF
 #!$(pwd)/.venv/bin/python

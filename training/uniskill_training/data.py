@@ -1,0 +1,113 @@
+"""Pairs from a manifest into batches for the model, and the loader position a resume needs.
+
+The dataset policy in one place (diffusion_policy's split): which manifest keys the model needs
+(``check_manifest``), how an item becomes tensors (``Collate``), and an endless stream of
+batches over epochs whose position is a small dict (``PairStream.state_dict``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader
+
+from uniskill_training.config import TrainConfig
+from uniskill_training.errors import TrainError
+
+
+def has_depth(manifest) -> bool:
+    return bool(manifest.pipeline.get("depth")) or manifest.report.depth is not None
+
+
+def check_manifest(path: str | Path, cfg: TrainConfig):
+    """The manifest, if this config can train on it."""
+    from uniskill_data.shards.manifest import load_manifest
+
+    manifest, _ = load_manifest(path)
+    if cfg.isd.depth and not has_depth(manifest):
+        raise TrainError(f"{path}: the dataset has no depth maps and isd.depth is true: "
+                         "build with depth: or set isd.depth=false")
+    if manifest.totals.pairs == 0:
+        raise TrainError(f"{path}: the dataset has no pairs to train on")
+    return manifest
+
+
+def to_tensors(items: list[dict], size: int, depth: bool) -> dict:
+    """uint8 (H, W, 3) frames -> float (B, 3, size, size) in [0, 1]; depth -> (B, size, size)."""
+    out = {}
+    for key in ("frame_t", "frame_tk"):
+        x = torch.stack([it[key] for it in items]).permute(0, 3, 1, 2).float().div_(255)
+        out[key] = _resize(x, size)
+    if depth:
+        for key in ("depth_t", "depth_tk"):
+            d = torch.stack([it[key] for it in items]).unsqueeze(1).float()
+            out[key] = _resize(d, size).squeeze(1)
+    return out
+
+
+def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
+    if x.shape[-1] == size and x.shape[-2] == size:
+        return x
+    return F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False).clamp_(0, 1)
+
+
+class Collate:
+    """A DataLoader collate_fn (picklable, so that it runs in the workers)."""
+
+    def __init__(self, size: int, depth: bool):
+        self.size, self.depth = size, depth
+
+    def __call__(self, items: list[dict]) -> dict:
+        return to_tensors(items, self.size, self.depth)
+
+
+class PairStream:
+    """Endless batches of ``PairDataset(mode="random")`` over epochs, k redrawn for every pair.
+
+    The position is ``{"epoch", "batches"}``: a resumed stream sets the epoch and skips the batches
+    already consumed, which are the same batches because every draw is seeded (the dataset by
+    seed and epoch, the DataLoader by its own generator). Skipping re-reads those pairs; it is
+    the one function to swap for ``PairDataset.state_dict()`` once the loader has it.
+    """
+
+    def __init__(self, manifest_path: str | Path, cfg: TrainConfig):
+        from uniskill_data import PairDataset
+
+        d = cfg.data
+        self.cfg = cfg
+        self.dataset = PairDataset(manifest_path, mode="random", seed=cfg.seed, k_seconds=d.k_seconds,
+                                   shuffle_buffer=d.shuffle_buffer, with_depth=cfg.isd.depth)
+        self.collate = Collate(d.image_size, cfg.isd.depth)
+        self.epoch = 0
+        self.batches = 0
+
+    def state_dict(self) -> dict:
+        return {"epoch": self.epoch, "batches": self.batches}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.epoch, self.batches = int(state["epoch"]), int(state["batches"])
+
+    def _loader(self) -> DataLoader:
+        d = self.cfg.data
+        self.dataset.set_epoch(self.epoch)
+        return DataLoader(
+            self.dataset, batch_size=d.batch_size, num_workers=d.num_workers, collate_fn=self.collate,
+            drop_last=True, persistent_workers=False,
+            # its own generator: the global torch RNG is never drawn from, so it resumes exactly
+            generator=torch.Generator().manual_seed(self.cfg.seed * 100003 + self.epoch))
+
+    def __iter__(self):
+        while True:
+            skip, got = self.batches, 0
+            for batch in self._loader():
+                got += 1
+                if got <= skip:
+                    continue
+                self.batches = got
+                yield batch
+            if got == 0:
+                raise TrainError(f"an epoch gave no batch of {self.cfg.data.batch_size} pairs on this rank: "
+                                 "lower data.batch_size or build more pairs")
+            self.epoch, self.batches = self.epoch + 1, 0
