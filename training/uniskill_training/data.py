@@ -63,6 +63,15 @@ class Collate:
         return to_tensors(items, self.size, self.depth)
 
 
+def _one_thread(_worker_id: int) -> None:
+    """A loader worker decodes with one thread: the trainer's own threads already use the cores,
+    and oversubscribed OpenMP threads spin instead of working."""
+    import cv2
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
 class PairStream:
     """Endless batches of ``PairDataset(mode="random")`` over epochs, k redrawn for every pair.
 
@@ -94,7 +103,7 @@ class PairStream:
         self.dataset.set_epoch(self.epoch)
         return DataLoader(
             self.dataset, batch_size=d.batch_size, num_workers=d.num_workers, collate_fn=self.collate,
-            drop_last=True, persistent_workers=False,
+            drop_last=True, persistent_workers=False, worker_init_fn=_one_thread,
             # its own generator: the global torch RNG is never drawn from, so it resumes exactly
             generator=torch.Generator().manual_seed(self.cfg.seed * 100003 + self.epoch))
 

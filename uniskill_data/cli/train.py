@@ -1,0 +1,34 @@
+"""``uniskill-data train skills MANIFEST --out RUN [--config FILE] [--set KEY=VALUE] [--max-steps N]
+[--device auto|cpu|cuda]``: train ISD + FSD (the trainer lives in training/, import uniskill_training)."""
+
+from __future__ import annotations
+
+import argparse
+
+from uniskill_data.cli._args import nonnegative_int
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a model on a built dataset")
+    what = p.add_subparsers(dest="train_command", required=True, metavar="MODEL")
+    s = what.add_parser("skills", help="UniSkill's ISD + FSD, trained jointly on random pairs (k redrawn every step)",
+                        description="Trains into RUN; running it again on the same RUN resumes exactly.")
+    s.add_argument("manifest", help="built dataset directory (or its manifest.json)")
+    s.add_argument("--out", required=True, metavar="RUN", help="run folder: config.yaml, metrics.jsonl, checkpoints/, samples/")
+    s.add_argument("--config", metavar="FILE",
+                   help="trainer config YAML, or a name in training/configs (skills_tiny, skills_paper); "
+                        "default: RUN's own config when resuming, else skills_paper")
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (dotted, value as YAML), e.g. --set isd.depth=false; repeatable")
+    s.add_argument("--max-steps", type=nonnegative_int, metavar="N", help="train until step N (overrides max_steps)")
+    s.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: the config's (auto)")
+    s.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from uniskill_training.loop import train
+
+    out = train(args.manifest, args.out, config=args.config, overrides=args.overrides, max_steps=args.max_steps,
+                device=args.device, progress=not args.quiet)
+    print(f"trained   {out['run']} to step {out['step']}\ncheckpoint {out['checkpoint']}")
+    return 0
