@@ -18,8 +18,8 @@ from uniskill_training.losses import cfg_masks
 # skills_tiny made smaller still, so that a CPU step takes well under a second in CI.
 MICRO = [
     "init=random", "data.image_size=32", "data.batch_size=4", "data.num_workers=0", "data.shuffle_buffer=16",
-    "isd.tokens=4", "isd.dim=32", "isd.blocks=1", "isd.depth_dim=8", "isd.skill_dim=8",
-    "fsd.unet.block_out_channels=[16,32]", "fsd.unet.cross_attention=[false,true]", "fsd.unet.cross_attention_dim=32",
+    "isd.resnet_layers=1", "isd.tokens=4", "isd.dim=32", "isd.blocks=1", "isd.depth_dim=8", "isd.skill_dim=8",
+    "fsd.unet.block_out_channels=[8,16]", "fsd.unet.cross_attention=[false,true]", "fsd.unet.cross_attention_dim=32",
     "fsd.vae.block_out_channels=[8,16]", "fsd.sample_steps=2", "log_every=1", "sample_every=0", "optim.warmup_steps=2",
 ]
 
