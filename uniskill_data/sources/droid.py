@@ -78,6 +78,7 @@ VERSION_DIR = re.compile(r"^\d+(\.\d+)+$")  # droid_raw/1.0.1/
 
 class DroidOptions(SourceOptions):
     kind: str = "droid"
+    default_embodiment = "franka"  # every droid dataset; `embodiment:` overrides
     camera_pattern = r"wrist|ext1|ext2"
     camera_help = "wrist, ext1, ext2"
     success_only: bool = Field(default=True, description="Read only <LAB>/success/ (as the official code does).")
@@ -267,6 +268,9 @@ class DroidSource(Source):
             fps=FPS,
             timestamps=timestamps,
             frames=lambda: _frames(decode_frames(mp4, episode=ref.key), n, stereo),
+            # A stereo file's left view is cut from the full frame, so it is not scaled in the decoder.
+            scaled_frames=None if stereo else (
+                lambda plan: _frames(decode_frames(mp4, episode=ref.key, resize_to=plan), n, False)),
             path=str(mp4),
             language=language,
             actions=actions,
