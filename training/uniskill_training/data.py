@@ -75,10 +75,10 @@ def _one_thread(_worker_id: int) -> None:
 class PairStream:
     """Endless batches of ``PairDataset(mode="random")`` over epochs, k redrawn for every pair.
 
-    The position is ``{"epoch", "batches"}``: a resumed stream sets the epoch and skips the batches
-    already consumed, which are the same batches because every draw is seeded (the dataset by
-    seed and epoch, the DataLoader by its own generator). Skipping re-reads those pairs; it is
-    the one function to swap for ``PairDataset.state_dict()`` once the loader has it.
+    The position is ``{"epoch", "batches", "loader"}``; "loader" is torchdata's
+    ``StatefulDataLoader.state_dict()`` (each worker's place in its epoch, from
+    ``PairDataset.state_dict()``), so a resumed stream yields exactly the batch that would have
+    come next, at any number of workers, without decoding the batches before it.
     """
 
     def __init__(self, manifest_path: str | Path, cfg: TrainConfig):
@@ -86,22 +86,28 @@ class PairStream:
 
         d = cfg.data
         self.cfg = cfg
+        # balance="drop": every rank gets the same number of pairs, so DDP ranks stay in step
         self.dataset = PairDataset(manifest_path, mode="random", seed=cfg.seed, k_seconds=d.k_seconds,
-                                   shuffle_buffer=d.shuffle_buffer, with_depth=cfg.isd.depth)
+                                   shuffle_buffer=d.shuffle_buffer, with_depth=cfg.isd.depth, balance="drop")
         self.collate = Collate(d.image_size, cfg.isd.depth)
         self.epoch = 0
         self.batches = 0
+        self._live = None
+        self._resume: dict | None = None
 
     def state_dict(self) -> dict:
-        return {"epoch": self.epoch, "batches": self.batches}
+        loader = self._live.state_dict() if self._live is not None else None
+        return {"epoch": self.epoch, "batches": self.batches, "loader": loader}
 
     def load_state_dict(self, state: dict) -> None:
-        self.epoch, self.batches = int(state["epoch"]), int(state["batches"])
+        self.epoch, self.batches, self._resume = int(state["epoch"]), int(state["batches"]), state.get("loader")
 
-    def _loader(self) -> DataLoader:
+    def _loader(self):
+        from torchdata.stateful_dataloader import StatefulDataLoader
+
         d = self.cfg.data
         self.dataset.set_epoch(self.epoch)
-        return DataLoader(
+        return StatefulDataLoader(
             self.dataset, batch_size=d.batch_size, num_workers=d.num_workers, collate_fn=self.collate,
             drop_last=True, persistent_workers=False, worker_init_fn=_one_thread,
             # its own generator: the global torch RNG is never drawn from, so it resumes exactly
@@ -109,14 +115,15 @@ class PairStream:
 
     def __iter__(self):
         while True:
-            skip, got = self.batches, 0
-            for batch in self._loader():
-                got += 1
-                if got <= skip:
-                    continue
-                self.batches = got
+            loader = self._loader()
+            if self._resume is not None:
+                loader.load_state_dict(self._resume)
+                self._resume = None
+            self._live = loader
+            for batch in loader:
+                self.batches += 1
                 yield batch
-            if got == 0:
+            if self.batches == 0:
                 raise TrainError(f"an epoch gave no batch of {self.cfg.data.batch_size} pairs on this rank: "
                                  "lower data.batch_size or build more pairs")
-            self.epoch, self.batches = self.epoch + 1, 0
+            self.epoch, self.batches, self._live = self.epoch + 1, 0, None
