@@ -139,3 +139,18 @@ def test_extract_from_videos_with_a_depth_run_is_refused(trained):
     root, _ = trained
     with pytest.raises(TrainError, match="videos have no depth maps"):
         list(clips(root / "in", with_depth=True))
+
+
+def test_eval_fsd_scores_the_built_pairs_against_the_copy_baseline(trained, capsys):
+    """The copy baseline's MSE equals one computed here from the built pairs' frames."""
+    from uniskill_data import PairDataset
+
+    root, _ = trained
+    assert main(["skills", "eval-fsd", str(root / "run"), str(root / "ds"), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    pairs = list(PairDataset(root / "ds", mode="fixed", shuffle=False))
+    assert res["pairs"] == len(pairs) == 8
+    mse = [np.mean((p["frame_t"].numpy() / 255.0 - p["frame_tk"].numpy() / 255.0) ** 2) for p in pairs]  # 32 px: no resize
+    assert res["copy_baseline"]["mse"] == pytest.approx(float(np.mean(mse)), rel=1e-5)
+    assert res["copy_baseline"]["psnr"] == pytest.approx(float(np.mean(10 * np.log10(1 / np.array(mse)))), rel=1e-5)
+    assert res["fsd"]["mse"] > 0 and isinstance(res["fsd_better"], bool)

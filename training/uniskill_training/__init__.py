@@ -16,6 +16,8 @@ another installed package). Layout, diffusion_policy style:
 - ``loop``        the training loop (nanoGPT style)
 - ``extract``     z for every frame of a manifest or videos -> parquet
 - ``evaluate``    k-means + Hungarian accuracy, t-SNE
+- ``evaluate_fsd`` FSD against the copy-I_t baseline (MSE, PSNR)
+- ``samples``     the sample grids
 """
 
 from uniskill_training.errors import TrainError

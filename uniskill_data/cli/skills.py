@@ -1,4 +1,4 @@
-"""``uniskill-data skills extract|eval``: z from a trained run, and how it clusters."""
+"""``uniskill-data skills extract|eval|eval-fsd``: z from a trained run, how it clusters, and how well FSD predicts."""
 
 from __future__ import annotations
 
@@ -42,6 +42,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--seed", type=int, default=0)
     v.set_defaults(func=run_eval)
 
+    f = what.add_parser("eval-fsd", help="FSD's prediction vs the copy-I_t baseline on held-out pairs (MSE, PSNR)")
+    f.add_argument("run", help="a run folder of `uniskill-data train skills`")
+    f.add_argument("manifest", help="a built dataset of held-out episodes (its built pairs are scored)")
+    f.add_argument("--limit", type=positive_int, default=256, help="score the first N pairs (default 256)")
+    f.add_argument("--json", action="store_true", help="print JSON")
+    f.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    f.set_defaults(func=run_eval_fsd)
+
 
 def run_extract(args: argparse.Namespace) -> int:
     from uniskill_training.extract import extract
@@ -70,4 +78,18 @@ def run_eval(args: argparse.Namespace) -> int:
                   f"{r['classes']} classes, {r['points']} points)")
     if args.plot:
         print(f"plot      {res['plot']}")
+    return 0
+
+
+def run_eval_fsd(args: argparse.Namespace) -> int:
+    from uniskill_training.evaluate_fsd import evaluate_fsd
+
+    res = evaluate_fsd(args.run, args.manifest, limit=args.limit, device=args.device)
+    if args.json:
+        print(json.dumps(res, indent=1))
+        return 0
+    print(f"{res['pairs']} pairs of {res['manifest']}")
+    for name in ("fsd", "copy_baseline"):
+        print(f"  {name:<14} MSE {res[name]['mse']:.5f}  PSNR {res[name]['psnr']:.2f} dB")
+    print(f"  FSD {'beats' if res['fsd_better'] else 'does not beat'} the copy-I_t baseline")
     return 0
