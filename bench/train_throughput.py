@@ -8,6 +8,8 @@ run, on the same built dataset, at the same config (default skills_tiny, random 
     (c) the loop   `train()` end to end: pairs/s and the data-wait fraction (time blocked on the
                    loader / step time), from its metrics.jsonl
 
+(b) and (c) are medians over steps (bursts of other load on a shared machine skew a mean).
+
 headroom = (a) / (b): above 1 the loader outruns the trainer and (c)'s data wait stays near 0.
 
 Usage: .venv/bin/python bench/train_throughput.py [--steps 10] [--workers 1] [--clips 8]
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -89,16 +92,18 @@ def main() -> None:
             opt.step()
 
         step()  # warm-up
-        t0 = time.perf_counter()
+        times = []
         for _ in range(args.steps):
+            t0 = time.perf_counter()
             step()
-        trainer_ps = args.steps * bs / (time.perf_counter() - t0)
+            times.append(time.perf_counter() - t0)
+        trainer_ps = bs / statistics.median(times)  # the median: other load on a shared machine comes in bursts
         del model, opt
 
         # (c) the loop end to end
         train(ds, tmp / "run", config=args.config, overrides=sets, max_steps=args.steps + 1, progress=False)
         rows = [json.loads(x) for x in (tmp / "run" / "metrics.jsonl").read_text().splitlines()][1:]  # warm-up off
-        loop_ps = sum(r["pairs_per_s"] for r in rows) / len(rows)
+        loop_ps = statistics.median(r["pairs_per_s"] for r in rows)
         wait = sum(r["data_wait"] for r in rows) / len(rows)
 
     print(f"(a) loader    {loader_ps:8.1f} pairs/s")
