@@ -200,3 +200,43 @@ def test_pretrained_resnet_weights_are_loaded_from_the_local_file(tmp_path):
     cfg = micro("init=pretrained", f"weights.resnet18={tmp_path}/r18.pth", "fsd.space=pixel")
     model = SkillModel(cfg)
     assert torch.equal(model.isd.backbone.layer1[0].conv1.weight, ref.layer1[0].conv1.weight)
+
+
+@pytest.mark.timeout(300)
+def test_trains_and_extracts_with_depth_end_to_end(tmp_path, capsys):
+    """A dataset built with depth: (a tiny random Depth-Anything, as the depth tests use) trains
+    with isd.depth=true through the CLI, and extract reads the stored depth back."""
+    import pyarrow.parquet as pq
+
+    from tests.fixtures.videos import write_video
+    from tests.test_depth_stage import RES, save_tiny_checkpoint
+
+    for i in range(2):
+        write_video(tmp_path / "in" / f"clip{i}.mp4", 30, fps=15, size=(48, 64))
+    model = save_tiny_checkpoint(tmp_path / "depth-model")
+    data = pipeline_dict(tmp_path / "in", pairs={"per_episode": 4}, frames={"size": 32},
+                         depth={"model": str(model), "resolution": RES, "batch_size": 16, "device": "cpu", "threads": 1})
+    run_build(load_pipeline(data=data), tmp_path / "ds", workers=1, progress=False, depth_cache=tmp_path / "cache")
+    sets = sum((["--set", s] for s in MICRO), [])
+    assert main(["train", "skills", str(tmp_path / "ds"), "--out", str(tmp_path / "run"), "--config", "skills_tiny",
+                 *sets, "--max-steps", "1", "-q"]) == 0
+    assert load_config(read_yaml(tmp_path / "run" / "config.yaml")).isd.depth is True
+    out = tmp_path / "z.parquet"
+    assert main(["skills", "extract", str(tmp_path / "run"), str(tmp_path / "ds"), "--out", str(out)]) == 0
+    assert pq.read_table(out).num_rows == 60
+    capsys.readouterr()
+
+
+def test_the_trainer_package_is_uniskill_training_from_the_training_folder():
+    from pathlib import Path
+
+    import uniskill_training
+
+    repo = Path(__file__).resolve().parent.parent
+    assert Path(uniskill_training.__file__).parent == repo / "training" / "uniskill_training"
+    # packaged from training/ as uniskill_training; no plain `training` package to install and clash
+    import tomllib
+
+    find = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    assert "training" in find["where"] and not any(p.startswith("training") for p in find["include"])
+    assert not (repo / "training" / "__init__.py").exists()
