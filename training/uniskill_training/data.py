@@ -109,7 +109,7 @@ class PairStream:
         self.dataset.set_epoch(self.epoch)
         return StatefulDataLoader(
             self.dataset, batch_size=d.batch_size, num_workers=d.num_workers, collate_fn=self.collate,
-            drop_last=True, persistent_workers=False, worker_init_fn=_one_thread,
+            drop_last=True, persistent_workers=False, worker_init_fn=_one_thread, pin_memory=torch.cuda.is_available(),
             # its own generator: the global torch RNG is never drawn from, so it resumes exactly
             generator=torch.Generator().manual_seed(self.cfg.seed * 100003 + self.epoch))
 

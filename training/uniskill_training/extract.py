@@ -54,7 +54,10 @@ def partners(index: np.ndarray, offset: float) -> np.ndarray:
     return np.minimum(j, len(index) - 1)
 
 
-def clips(path: str | Path, with_depth: bool) -> Iterator[Clip]:
+def clips(path: str | Path, with_depth: bool, size: int = 256) -> Iterator[Clip]:
+    """Episodes of a manifest (its stored frames) or of videos (each frame resized to ``size``
+    as it is decoded, squashed as the build's default does, so a long video never sits in memory
+    at full size)."""
     path = Path(path)
     if path.is_dir() and (path / "manifest.json").exists() or path.name == "manifest.json":
         yield from _manifest_clips(path, with_depth)
@@ -63,7 +66,10 @@ def clips(path: str | Path, with_depth: bool) -> Iterator[Clip]:
         raise TrainError(f"{path}: videos have no depth maps and this run's ISD uses depth (isd.depth=true); "
                          "build them into a dataset with depth: and extract from its manifest")
     from uniskill_data.sources.video_folder import VIDEO_EXTENSIONS
+    from uniskill_data.stages.transforms import FrameTransform
     from uniskill_data.video import video_episode
+
+    fit = FrameTransform(size=size, aspect="squash")
 
     if path.is_file():
         files, root = [path], path.parent
@@ -75,7 +81,7 @@ def clips(path: str | Path, with_depth: bool) -> Iterator[Clip]:
         raise TrainError(f"{path}: no video files ({', '.join(VIDEO_EXTENSIONS)}) under this folder")
     for f in files:
         ep = video_episode(f, id=f.relative_to(root).as_posix(), source="video", embodiment="unknown")
-        frames = list(ep.frames())
+        frames = [fit(f) for f in ep.frames()]
         ts = np.asarray(ep.timestamps, dtype=np.float64)[: len(frames)]
         meta = {"episode_id": ep.id, "source": ep.source, "embodiment": ep.embodiment, "camera": ep.camera,
                 "language": ep.language}
@@ -118,7 +124,7 @@ def extract(run: str | Path, input_path: str | Path, out: str | Path, *, k_frame
                                                 "t", "t_partner", "timestamp")}
     zs: list[np.ndarray] = []
     episodes = 0
-    for clip in clips(input_path, cfg.isd.depth):
+    for clip in clips(input_path, cfg.isd.depth, cfg.data.image_size):
         key = clip.index if k_frames is not None else clip.timestamps
         j = partners(key, k_frames if k_frames is not None else k_seconds)
         for lo in range(0, len(j), batch_size):
