@@ -137,7 +137,8 @@ def test_stored_depth_equals_the_model_run_directly(checkpoint, tmp_path):
             assert stored.shape == (SIZE, SIZE) and stored.dtype == np.float32
             assert stored.min() == 0.0 and stored.max() == 1.0
             expected = reference_depth(checkpoint, decode_frame(frame_bytes))
-            # Quantisation bound, plus float slack for batch-of-4 vs batch-of-1 arithmetic.
+            # Quantisation bound, plus float slack: transformers' processor and ours differ in the
+            # last bits of the resize (atol 1e-6 above), which the model can amplify slightly.
             assert np.abs(stored - expected).max() <= PNG16_MAX_ERROR + 2e-5
         meta = sample.meta["depth"]
         assert meta["frames"] == sample.num_frames and meta["flat_frames"] == 0
@@ -157,7 +158,8 @@ def test_counts_are_exact_cold_then_zero_warm(checkpoint, tmp_path):
     cold = DepthStage(config_for(checkpoint, batch_size=3), tmp_path / "cache")
     first = list(cold.process(samples()))
     assert cold.stats == {"frames": 9, "computed": 5, "cache_hits": 4}
-    assert cold.model.frames_inferred == 5 and cold.model.forward_passes == 2  # batches of 3 across episodes
+    assert cold.model.frames_inferred == 5 and cold.model.batches == 2  # batches of 3 across episodes
+    assert cold.model.forward_passes == 5  # one per frame: results never depend on the batch
     cold.close()
 
     warm = DepthStage(config_for(checkpoint, batch_size=3), tmp_path / "cache")
@@ -188,7 +190,7 @@ def test_streams_in_order_with_bounded_lookahead(checkpoint, tmp_path):
     assert first.key == "ep00" and len(pulled) == 4
     rest = list(it)
     assert [s.key for s in [first, *rest]] == [f"ep{i:02d}" for i in range(12)]
-    assert stage.model.forward_passes == 3 and stage.stats["computed"] == 12
+    assert stage.model.batches == 3 and stage.stats["computed"] == 12
 
     # Warm episodes stuck behind one waiting for a batch are bounded by max_pending.
     pulled.clear()
@@ -301,3 +303,24 @@ def test_a_flat_prediction_is_stored_as_zeros_and_counted(tmp_path):
     assert all(np.all(decode_depth(b) == 0.0) for b in out.per_frame[DEPTH_SUFFIX])
     assert out.meta["depth"]["flat_frames"] == 2 and out.meta["depth"]["raw_min"] == out.meta["depth"]["raw_max"]
     stage.close()
+
+
+def test_the_cache_key_names_device_dtype_and_library_versions(checkpoint, tmp_path, monkeypatch):
+    import importlib.metadata
+
+    import transformers
+
+    real = importlib.metadata.version
+    samples = lambda: [make_sample("ep0", [1, 2])]  # noqa: E731
+    first = DepthStage(config_for(checkpoint), tmp_path / "cache")
+    list(first.process(samples()))
+    variant = first.space.variant
+    assert f"/cpu/fp32/torch-{real('torch')}/transformers-{transformers.__version__}" in variant
+    first.close()
+
+    monkeypatch.setattr(importlib.metadata, "version",
+                        lambda name: "99.0" if name == "transformers" else real(name))
+    upgraded = DepthStage(config_for(checkpoint), tmp_path / "cache")
+    list(upgraded.process(samples()))
+    assert upgraded.stats["computed"] == 2 and upgraded.stats["cache_hits"] == 0  # never another version's entry
+    upgraded.close()

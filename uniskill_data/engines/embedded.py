@@ -1,7 +1,9 @@
 """The embedded engine: a bounded, ordered process pool on one machine.
 
-At most ``2 x workers`` episodes are in flight, so memory is bounded by the size of a few
-episodes, never by the dataset. Results come back in input order, which is what makes the
+Every episode runs in a child process, whatever the worker count, so a crash in a decoder is a
+skipped input. At most ``2 x workers`` episodes are in flight; each comes back as metadata plus a
+spool file of its encoded frames (shards/spool.py), so the main process holds no episode's
+frames in memory. Results come back in input order, which is what makes the
 output byte-identical for any ``--workers``.
 """
 
@@ -20,11 +22,9 @@ from uniskill_data.sources.base import EpisodeRef
 _TASK: EpisodeTask | None = None
 
 
-def _init_worker(pipeline: dict) -> None:
+def _init_worker(pipeline: dict, spool_dir: str | None = None) -> None:
     global _TASK
-    # One decoder thread pool per worker is plenty once every core runs a worker.
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _TASK = EpisodeTask.from_pipeline(pipeline)
+    _TASK = EpisodeTask.from_pipeline(pipeline, spool_dir)
 
 
 def _run(item: tuple[int, EpisodeRef]) -> UnitResult:
@@ -32,15 +32,13 @@ def _run(item: tuple[int, EpisodeRef]) -> UnitResult:
 
 
 class EmbeddedEngine:
-    def __init__(self, workers: int | None = None):
+    def __init__(self, workers: int | None = None, spool_dir: str | None = None):
         self.workers = max(1, workers or os.cpu_count() or 1)
+        self.spool_dir = spool_dir  # None: samples come back with their frames in memory
 
     def map(self, pipeline: dict, units: Iterable[tuple[int, EpisodeRef]]) -> Iterator[UnitResult]:
-        if self.workers == 1:
-            task = EpisodeTask.from_pipeline(pipeline)
-            for item in units:
-                yield task(*item)
-            return
+        # Episodes always run in child processes, even with one worker: a decoder that
+        # segfaults (or the OOM killer) must cost that input only, never the build.
         it = iter(units)
         while True:
             try:
@@ -54,7 +52,7 @@ class EmbeddedEngine:
 
     def _pool_map(self, pipeline: dict, it) -> Iterator[UnitResult]:
         ctx = spawn_context(self.workers)  # no fork (PyAV/torch threads); thread limits before imports
-        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
+        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(pipeline, self.spool_dir)) as pool:
             window: deque = deque()
             for item in it:
                 window.append((item, pool.submit(_run, item)))
@@ -75,7 +73,7 @@ class EmbeddedEngine:
     def _isolated(self, pipeline: dict, item: tuple[int, EpisodeRef]) -> UnitResult:
         unit, ref = item
         ctx = spawn_context(1)
-        with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(pipeline,)) as pool:
+        with ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker, initargs=(pipeline, self.spool_dir)) as pool:
             try:
                 return pool.submit(_run, item).result()
             except BrokenProcessPool:
