@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tests.conftest import pipeline_dict
-from tests.test_train import MICRO
+from tests.test_train import MICRO, one_thread  # noqa: F401 (the fixture, for this module too)
 from uniskill_data.cli import main
 from uniskill_training.evaluate import cluster_score, kmeans, matched_accuracy, tsne
 

@@ -24,6 +24,16 @@ MICRO = [
 ]
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One torch thread: on a loaded 2-core machine, two spinning OpenMP threads make a step many
+    times slower, not faster."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def micro(*more: str):
     return load_config(read_yaml("skills_tiny"), MICRO + list(more))
 
@@ -139,10 +149,11 @@ def test_resume_is_exact_and_run_folder_layout(dataset, tmp_path):
     train(dataset, tmp_path / "resumed", overrides=sets, max_steps=5, progress=False)  # config from RUN
     a, b = _state(tmp_path / "straight"), _state(tmp_path / "resumed")
     assert a["step"] == b["step"] == 5
-    assert (a["loader"]["epoch"], a["loader"]["batches"]) == (b["loader"]["epoch"], b["loader"]["batches"]) == (1, 2)
+    la, lb = a["ranks"][0]["loader"], b["ranks"][0]["loader"]
+    assert (la["epoch"], la["batches"]) == (lb["epoch"], lb["batches"]) == (1, 2)
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
-    assert torch.equal(a["generator"][0], b["generator"][0])
+    assert torch.equal(a["ranks"][0]["generator"], b["ranks"][0]["generator"])
     assert _losses(tmp_path / "straight") == _losses(tmp_path / "resumed")  # bit for bit, every step
     run = tmp_path / "straight"
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["step-0000004.pt", "step-0000005.pt"]

@@ -103,9 +103,14 @@ def train(manifest: str | Path, run: str | Path, *, config: str | None = None, o
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
-        gen.set_state(state["generator"][rank] if rank < len(state["generator"]) else state["generator"][0])
-        torch.set_rng_state(state["torch_rng"])
-        stream.load_state_dict(state["loader"])
+        ranks = state["ranks"]
+        if len(ranks) != world:
+            raise TrainError(f"{last} was saved by {len(ranks)} rank(s); resume it with the same number of "
+                             f"processes, not {world} (each rank's loader and RNG are in it)")
+        mine = ranks[rank]
+        gen.set_state(mine["generator"])
+        torch.set_rng_state(mine["torch_rng"])
+        stream.load_state_dict(mine["loader"])
         step = int(state["step"])
     if master:
         run.mkdir(parents=True, exist_ok=True)
@@ -117,15 +122,15 @@ def train(manifest: str | Path, run: str | Path, *, config: str | None = None, o
     bf16 = cfg.bf16 and dev.type == "cuda"
 
     def save() -> None:
-        gens = [gen.get_state()]
+        # every rank's own place: its generator, torch RNG and loader position
+        ranks = [{"generator": gen.get_state(), "torch_rng": torch.get_rng_state(), "loader": stream.state_dict()}]
         if world > 1:
-            gens = [None] * world
-            torch.distributed.all_gather_object(gens, gen.get_state())
+            mine, ranks = ranks[0], [None] * world
+            torch.distributed.all_gather_object(ranks, mine)
         if master:
             checkpoint.save(run, step, {
                 "step": step, "config": dump_config(cfg), "model": core.state_dict(), "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(), "generator": gens, "torch_rng": torch.get_rng_state(),
-                "loader": stream.state_dict(),
+                "scheduler": sched.state_dict(), "ranks": ranks,
             }, cfg.keep_checkpoints)
 
     # -- the loop ------------------------------------------------------------------------------

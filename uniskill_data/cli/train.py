@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from uniskill_data.cli._args import nonnegative_int
 
@@ -30,5 +31,6 @@ def run(args: argparse.Namespace) -> int:
 
     out = train(args.manifest, args.out, config=args.config, overrides=args.overrides, max_steps=args.max_steps,
                 device=args.device, progress=not args.quiet)
-    print(f"trained   {out['run']} to step {out['step']}\ncheckpoint {out['checkpoint']}")
+    if int(os.environ.get("RANK", 0)) == 0:  # under torchrun, one summary, not one per rank
+        print(f"trained   {out['run']} to step {out['step']}\ncheckpoint {out['checkpoint']}")
     return 0
