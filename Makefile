@@ -1,5 +1,5 @@
 # The two commands of the quickstart. Each one sets everything up first (idempotent).
-.PHONY: setup demo test lock bench clean-demo
+.PHONY: setup demo test test-browser lock bench clean-demo
 
 PY := .venv/bin/python
 
@@ -13,6 +13,10 @@ demo: setup
 ## Run the test suite.
 test: setup
 	@$(PY) -m pytest -q
+
+## The real-browser test of the Rerun view (Debian's chromium through playwright), in a fresh process.
+test-browser: setup
+	@UNISKILL_BROWSER_TESTS=1 $(PY) -m pytest -q tests/test_inspect_browser.py
 
 ## Re-resolve requirements.lock from pyproject.toml (needs network to PyPI).
 lock: setup

@@ -80,6 +80,12 @@ def _pair_row_shown(png: bytes, pairs: list[tuple[np.ndarray, np.ndarray]]) -> t
 
 
 @pytest.mark.timeout(420)
+@pytest.mark.skipif(
+    os.environ.get("UNISKILL_BROWSER_TESTS") != "1",
+    reason="real-browser test: run `make test-browser` (UNISKILL_BROWSER_TESTS=1). Inside the full suite it hung "
+    "twice on the 2-core machine (the viewer and playwright's driver at 100% CPU, no chromium left), so it runs "
+    "in a fresh pytest process of its own until that is understood",
+)
 def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
     if not CHROMIUM.exists():
         pytest.skip(f"{CHROMIUM} is missing: `make test` installs Debian's chromium (scripts/bootstrap.sh)")
