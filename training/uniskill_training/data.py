@@ -110,6 +110,9 @@ class PairStream:
         return StatefulDataLoader(
             self.dataset, batch_size=d.batch_size, num_workers=d.num_workers, collate_fn=self.collate,
             drop_last=True, persistent_workers=False, worker_init_fn=_one_thread, pin_memory=torch.cuda.is_available(),
+            # Never fork: a process that already runs other threads (a viewer's, a library's) can
+            # fork a worker holding one of their locks, and that worker waits forever.
+            multiprocessing_context="forkserver" if d.num_workers > 0 else None,
             # its own generator: the global torch RNG is never drawn from, so it resumes exactly
             generator=torch.Generator().manual_seed(self.cfg.seed * 100003 + self.epoch))
 
