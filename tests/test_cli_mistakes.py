@@ -205,10 +205,15 @@ def test_cache_info_on_a_new_folder_creates_nothing(tmp_path):
     assert not (tmp_path / "new").exists()
 
 
-def test_help_promises_no_training(tmp_path):
+def test_help_promises_only_commands_that_exist(tmp_path):
+    # Issue 15: --help once promised training that did not exist. Training has landed since:
+    # every command --help lists must now answer its own --help.
     code, out, _, imported = run(["--help"], tmp_path)
-    assert code == 0 and "train" not in out.lower()
-    assert not imported & set(HEAVY)
+    assert code == 0 and not imported & set(HEAVY)
+    listed = re.findall(r"^    (\w[\w-]*)\s{2,}", out, flags=re.M)
+    assert {"build", "train", "skills"} <= set(listed), listed
+    for command in listed:
+        assert run([command, "--help"], tmp_path)[0] == 0, command
 
 
 @pytest.mark.parametrize("override", ["sources.5.path=/x", "sources.name=x"])
