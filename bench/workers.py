@@ -40,7 +40,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--videos", type=int, default=4)
     ap.add_argument("--frames", type=int, default=120)
-    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--height", type=int, default=360)  # 480p at 16:9 is 853 px wide: odd, which libx264 refuses
     ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args()
     limited_env = worker_init.worker_env
