@@ -42,8 +42,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 def make_videos(root: Path, n: int, frames: int, h: int, noise_amp: int = 12) -> list[Path]:
     """Textured, moving 16:9 H.264 clips at 30 fps (x264 'veryfast', crf 23, like web video)."""
-    import av
-
     from uniskill_data.demo import _scene
 
     w = h * 16 // 9
@@ -52,28 +50,34 @@ def make_videos(root: Path, n: int, frames: int, h: int, noise_amp: int = 12) ->
     rng = np.random.default_rng(0)
     noise = rng.integers(0, noise_amp + 1, (h, w, 3), dtype=np.uint8)
     for v in range(n):
-        path = root / f"clip{v:03d}.mp4"
-        paths.append(path)
-        with av.open(str(path), "w") as out:
-            st = out.add_stream("libx264", rate=Fraction(30))
-            st.width, st.height, st.pix_fmt = w, h, "yuv420p"
-            st.options = {"preset": "veryfast", "crf": "23"}
-            for i in range(frames):
-                img = _scene(i, frames, h, w, v)
-                img = (img.astype(np.uint16) + np.roll(noise, i * 3, axis=1)).clip(0, 255).astype(np.uint8)
-                for pkt in st.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                    out.mux(pkt)
-            for pkt in st.encode():
-                out.mux(pkt)
+        frames_of = (
+            (_scene(i, frames, h, w, v).astype(np.uint16) + np.roll(noise, i * 3, axis=1)).clip(0, 255).astype(np.uint8)
+            for i in range(frames)
+        )
+        paths.append(_write_h264(root / f"clip{v:03d}.mp4", w, h, frames_of))
     return paths
+
+
+def _write_h264(path: Path, w: int, h: int, frames) -> Path:
+    """RGB frames to a 30 fps H.264 MP4 (x264 'veryfast', crf 23, like web video)."""
+    import av
+
+    with av.open(str(path), "w") as out:
+        st = out.add_stream("libx264", rate=Fraction(30))
+        st.width, st.height, st.pix_fmt = w, h, "yuv420p"
+        st.options = {"preset": "veryfast", "crf": "23"}
+        for img in frames:
+            for pkt in st.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                out.mux(pkt)
+        for pkt in st.encode():
+            out.mux(pkt)
+    return path
 
 
 def make_lowtex_videos(root: Path, n: int, frames: int, h: int) -> list[Path]:
     """Mostly static 16:9 H.264 clips at 30 fps: a smooth, still scene (table, wall, a few fixed
     objects, faint sensor noise) and one small object moving across it, as in robot lab footage.
     They decode 3-4x faster than the textured ones, so a slow resize shows."""
-    import av
-
     w = h * 16 // 9
     root.mkdir(parents=True, exist_ok=True)
     yy, xx = np.mgrid[0:h, 0:w]
@@ -85,21 +89,16 @@ def make_lowtex_videos(root: Path, n: int, frames: int, h: int) -> list[Path]:
         for _ in range(4):  # still objects on it
             y, x = int(rng.integers(int(h * 0.62), h - 80)), int(rng.integers(0, w - 120))
             scene[y : y + 60, x : x + 100] = rng.integers(30, 230, 3)
-        path = root / f"lowtex{v:03d}.mp4"
-        paths.append(path)
-        with av.open(str(path), "w") as out:
-            st = out.add_stream("libx264", rate=Fraction(30))
-            st.width, st.height, st.pix_fmt = w, h, "yuv420p"
-            st.options = {"preset": "veryfast", "crf": "23"}
+
+        def frames_of(scene=scene, rng=rng):
             for i in range(frames):
                 img = scene + rng.integers(0, 3, scene.shape, dtype=np.uint8)  # faint noise
                 s = i / max(frames - 1, 1)
                 x, y = int(w * (0.1 + 0.7 * s)), int(h * (0.4 + 0.1 * np.sin(6 * s)))
                 img[y : y + h // 12, x : x + h // 12] = (220, 40, 40)
-                for pkt in st.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                    out.mux(pkt)
-            for pkt in st.encode():
-                out.mux(pkt)
+                yield img
+
+        paths.append(_write_h264(root / f"lowtex{v:03d}.mp4", w, h, frames_of()))
     return paths
 
 
