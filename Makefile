@@ -31,6 +31,9 @@ bench: setup
 	@$(PY) bench/robosuite_demos.py
 	@$(PY) bench/shard_parse.py
 	@$(PY) bench/workers.py
+	@$(PY) bench/build_memory.py
+	@$(PY) bench/curation_throughput.py
+	@$(PY) bench/train_throughput.py
 
 clean-demo:
 	rm -rf demo_out
