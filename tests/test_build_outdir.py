@@ -77,6 +77,17 @@ def test_overwrite_never_replaces_a_foreign_file_at_one_of_our_paths(clips, tmp_
     assert (out / "shards" / "shard-000000.tar").read_bytes() == b"not ours"
 
 
+def test_overwrite_never_clears_a_foreign_build_folder(clips, tmp_path):
+    # A .build/ of someone else's holds none of our markers, so the folder is foreign; the
+    # overwrite would have cleared it as ours (everything but our lock was deleted).
+    out = tmp_path / "theirs"
+    (out / ".build").mkdir(parents=True)
+    (out / ".build" / "notes.txt").write_text("mine")
+    with pytest.raises(BuildError, match=r"\.build is in the way"):
+        build(clips, out, overwrite=True)
+    assert (out / ".build" / "notes.txt").read_text() == "mine"
+
+
 def test_resume_and_overwrite_keep_unknown_files_inside_our_build(clips, tmp_path):
     out = tmp_path / "ours"
     build(clips, out)

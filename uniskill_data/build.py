@@ -289,6 +289,9 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         raise
     finally:
         bar.close()
+        # Close the generator chain first: it shuts the worker pool down while the lock is still
+        # held, so no worker writes a spool file after the cleanup below.
+        stream.close()
         if depth is not None:
             depth.close()
         shutil.rmtree(spool, ignore_errors=True)

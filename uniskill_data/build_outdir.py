@@ -68,7 +68,8 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
             "it. Choose a new or empty directory, or pass --overwrite to build beside those files "
             "(none of them is deleted)"
         )
-    ours = [out / MANIFEST, out / REPORT, *our_shard_files(out)]
+    # .build/ too: our lock, journal and spool go there, and an overwrite clears it.
+    ours = [out / MANIFEST, out / REPORT, out / BUILD_DIR, *our_shard_files(out)]
     taken = [p for p in ours if p.exists()]
     if taken:
         raise BuildError(
