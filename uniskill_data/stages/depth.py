@@ -447,7 +447,7 @@ class DepthStage:
                 queue.append((key, rgb))
                 if len(queue) >= self.config.batch_size:
                     self._run(queue, waiting)
-            if len(pending) >= self.max_pending:
+            if len(pending) > self.max_pending:
                 self._run(queue, waiting)
             yield from self._ready(pending)
         self._run(queue, waiting)
