@@ -17,15 +17,11 @@ The model is loaded on the first miss, so a fully warm rebuild never loads it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
-from collections import deque
-from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from itertools import islice
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,11 +29,17 @@ import cv2
 import numpy as np
 
 from uniskill_data.config import DEPTH_HF_REPO, DepthConfig  # the schema owns the options; re-exported here
-from uniskill_data.depth_cache import CachedDepth, CacheSpace, DepthCache, frame_key
+from uniskill_data.depth_cache import CachedDepth, CacheSpace
 from uniskill_data.errors import MissingDependencyError, UniskillError
 from uniskill_data.shards.sample import EpisodeSample
-from uniskill_data.shards.spool import SpoolWriter
-from uniskill_data.stages.transforms import decode_frame
+from uniskill_data.stages.frame_model import (
+    FrameModelStage,
+    cpu_threads,
+    device_class,  # noqa: F401 - re-exported
+    file_fingerprint,
+    library_versions,
+)
+from uniskill_data.stages.frame_model import resolve_device as _resolve_device
 
 if TYPE_CHECKING:
     import torch
@@ -106,57 +108,19 @@ def model_fingerprint(path: Path) -> str:
     """sha256 over the checkpoint's config, processor config and weight files (names and bytes).
     About 0.3 s for the 99 MB Small checkpoint, once per build."""
     files = sorted(p for p in check_model_dir(path).iterdir() if p.is_file() and _FINGERPRINTED.fullmatch(p.name))
-    h = hashlib.sha256()
-    for p in files:
-        h.update(p.name.encode() + b"\0")
-        with p.open("rb") as f:
-            while chunk := f.read(1 << 22):
-                h.update(chunk)
-        h.update(b"\0")
-    return h.hexdigest()[:32]
+    return file_fingerprint(files)
 
 
 def resolve_device(device: str, precision: str) -> tuple[str, str]:
     """(torch device, precision) for the config: auto -> cuda + fp16 when available, else cpu + fp32."""
-    import torch
-
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise DepthModelError(f"depth.device: {device} asked for, but torch sees no CUDA device; use auto or cpu")
-    if device == "mps" and not torch.backends.mps.is_available():
-        raise DepthModelError("depth.device: mps asked for, but it is not available; use auto or cpu")
-    if precision == "auto":
-        precision = "fp16" if device.startswith("cuda") else "fp32"
-    if precision == "fp16" and device == "cpu":
-        raise DepthModelError("depth.precision: fp16 is not supported on cpu; use fp32 or bf16")
-    return device, precision
-
-
-def device_class(device: str) -> str:
-    """cpu, mps, or cuda with its compute capability (``cuda-sm90``): kernels, and so the last
-    bits of a result, differ between these, not between two GPUs of one architecture."""
-    if device.startswith("cuda"):
-        import torch
-
-        major, minor = torch.cuda.get_device_capability(torch.device(device))
-        return f"cuda-sm{major}{minor}"
-    return device
+    return _resolve_device(device, precision, "depth", DepthModelError)
 
 
 def cache_variant(store: str, device: str, precision: str) -> str:
     """Everything besides model, resolution and frame that a cached map depends on: the
-    post-processing, the storage, where and in what dtype it ran, and the library versions."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    def v(name: str) -> str:
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return "none"
-
-    return (f"{NORMALISATION}/{store}/{device_class(device)}/{precision}"
-            f"/torch-{v('torch')}/transformers-{v('transformers')}")
+    post-processing, the storage, where and in what dtype it ran, and the library versions.
+    Unchanged since the depth stage became a FrameModelStage, so existing caches stay warm."""
+    return f"{NORMALISATION}/{store}/{device_class(device)}/{precision}/{library_versions('torch', 'transformers')}"
 
 
 # PIL resample codes (what preprocessor_config.json holds) -> torchvision interpolation names.
@@ -279,7 +243,7 @@ def load_depth_model(config: DepthConfig) -> DepthModel:
         ) from None
     device, precision = resolve_device(config.device, config.precision)
     if device == "cpu":
-        torch.set_num_threads(config.threads or _cpu_threads())
+        torch.set_num_threads(config.threads or cpu_threads())
     try:
         processor = AutoImageProcessor.from_pretrained(str(path), local_files_only=True)
         module = AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True)
@@ -316,37 +280,6 @@ def load_depth_model(config: DepthConfig) -> DepthModel:
 # --- the stage ---------------------------------------------------------------------------------
 
 
-def _cpu_threads() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
-def _decode_and_key(item: tuple[int, bytes]) -> tuple[np.ndarray, bytes]:
-    i, data = item
-    try:
-        rgb = decode_frame(data)
-    except UniskillError as exc:
-        raise DepthError(f"frame {i}: {exc}") from None
-    return rgb, frame_key(rgb)
-
-
-@dataclass
-class _Pending:
-    """A sample waiting for some of its frames' depth. The maps go to ``sink`` (a spool file,
-    or a list) as soon as they are known; only their value ranges stay in memory."""
-
-    sample: EpisodeSample
-    sink: SpoolWriter | list
-    ranges: list[tuple[float, float, float] | None]  # (raw_min, raw_max, mean) per frame
-    missing: int = 0
-
-    def fill(self, i: int, d: CachedDepth) -> None:
-        if isinstance(self.sink, list):
-            self.sink[i] = d.blob
-        else:
-            self.sink.put(i, d.blob)
-        self.ranges[i] = (d.raw_min, d.raw_max, d.mean)
-
-
 @dataclass
 class DepthRange:
     """Pre-normalisation value range of the model's output over a set of frames."""
@@ -375,102 +308,34 @@ class DepthRange:
 
 
 @dataclass
-class DepthStage:
-    """Adds ``per_frame["depth.png"]`` and ``meta["depth"]`` to every sample, in order.
-
-    ``process`` is a generator: it holds back a few samples while their frames wait for a batch
-    to fill (at most ``max_pending`` samples and ``batch_size`` decoded frames), so memory stays
-    bounded however long the build. ``stats`` counts ``frames`` (seen), ``computed`` (forward
-    passes per frame) and ``cache_hits`` (served without one, from the cache or from an equal
-    frame earlier in this build): ``frames == computed + cache_hits``. ``ranges`` holds the raw
-    value range per ``meta["source"]``.
+class DepthStage(FrameModelStage):
+    """Adds ``per_frame["depth.png"]`` and ``meta["depth"]`` to every sample, in order: the
+    ``depth`` configuration of the per-frame model stage (``stages/frame_model.py``: batching,
+    cache, read-ahead and the ``stats`` counters live there). ``ranges`` holds the raw value
+    range per ``meta["source"]``. The model is loaded on the first miss, so a fully warm rebuild
+    never loads it.
     """
 
-    config: DepthConfig
-    cache_dir: str | Path | None = None
-    max_pending: int = 64
-    # Where depth maps wait for their sample to be written (None: in memory, for small uses).
-    spool_dir: str | Path | None = None
-    model: DepthModel | None = None
-    stats: dict[str, int] = field(default_factory=lambda: {"frames": 0, "computed": 0, "cache_hits": 0})
+    name = "depth"
+    suffix = DEPTH_SUFFIX
+    error = DepthError
+
     ranges: dict[str, DepthRange] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.fingerprint = model_fingerprint(self.config.model)
         self.device, self.precision = resolve_device(self.config.device, self.config.precision)
-        self.space = CacheSpace(
+        super().__post_init__()
+
+    def cache_space(self) -> CacheSpace:
+        return CacheSpace(
             model=self.fingerprint,
             resolution=self.config.resolution,
             variant=cache_variant(self.config.store, self.device, self.precision),
         )
-        self.cache = DepthCache(self.cache_dir)
-        self._pool: ThreadPoolExecutor | None = None
 
-    def load(self) -> DepthModel:
-        """Load the model now (it is otherwise loaded on the first cache miss)."""
-        if self.model is None:
-            self.model = load_depth_model(self.config)
-        return self.model
-
-    def process(self, samples: Iterable[EpisodeSample]) -> Iterator[EpisodeSample]:
-        pending: deque[_Pending] = deque()
-        queue: list[tuple[bytes, np.ndarray]] = []  # unique missing frames waiting for a forward pass
-        waiting: dict[bytes, list[tuple[_Pending, int]]] = {}  # frame key -> slots it fills
-        for sample in samples:
-            n = sample.num_frames
-            sink = SpoolWriter(Path(self.spool_dir) / f"{sample.key}.depth", n) if self.spool_dir else [None] * n
-            slot = _Pending(sample, sink, [None] * n)
-            pending.append(slot)
-            counts = sample.counters
-            for k in ("depth_frames", "depth_computed", "depth_cache_hits"):
-                counts.setdefault(k, 0)
-            for i, (rgb, key) in enumerate(self._decoded(sample)):
-                self.stats["frames"] += 1
-                counts["depth_frames"] += 1
-                if key in waiting:  # an equal frame is already queued: infer it once
-                    waiting[key].append((slot, i))
-                    slot.missing += 1
-                    self.stats["cache_hits"] += 1
-                    counts["depth_cache_hits"] += 1
-                    continue
-                hit = self.cache.get(self.space, key)
-                if hit is not None:
-                    slot.fill(i, hit)
-                    self.stats["cache_hits"] += 1
-                    counts["depth_cache_hits"] += 1
-                    continue
-                counts["depth_computed"] += 1  # this episode's frame goes through the model
-                if queue and queue[0][1].shape != rgb.shape:  # a batch needs one input shape
-                    self._run(queue, waiting)
-                waiting[key] = [(slot, i)]
-                slot.missing += 1
-                queue.append((key, rgb))
-                if len(queue) >= self.config.batch_size:
-                    self._run(queue, waiting)
-            if len(pending) > self.max_pending:
-                self._run(queue, waiting)
-            yield from self._ready(pending)
-        self._run(queue, waiting)
-        yield from self._ready(pending)
-        self.cache.flush()
-
-    def close(self) -> None:
-        self.cache.close()
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
-
-    def _decoded(self, sample: EpisodeSample) -> Iterator[tuple[np.ndarray, bytes]]:
-        """(RGB, content key) per stored frame, decoded and hashed on the thread pool a chunk
-        at a time, so a long episode is never held decoded in full."""
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=_cpu_threads(), thread_name_prefix="depth-io")
-        frames = iter(enumerate(sample.frames))
-        while chunk := list(islice(frames, 64)):
-            try:
-                yield from self._pool.map(_decode_and_key, chunk)
-            except UniskillError as exc:
-                raise DepthError(f"sample {sample.key}: {exc}") from None
+    def load_model(self) -> DepthModel:
+        return load_depth_model(self.config)
 
     def report(self) -> dict[str, Any]:
         """For the manifest: the counters, the cache key parts and the value range per source."""
@@ -482,35 +347,15 @@ class DepthStage:
             "ranges": {source: r.to_dict() for source, r in sorted(self.ranges.items())},
         }
 
-    def _run(self, queue: list[tuple[bytes, np.ndarray]], waiting: dict[bytes, list[tuple[_Pending, int]]]) -> None:
-        if not queue:
-            return
-        results = self.load().infer([rgb for _, rgb in queue], self._pool)
-        self.cache.put_many(self.space, [(key, d) for (key, _), d in zip(queue, results)])
-        self.stats["computed"] += len(queue)
-        for (key, _), d in zip(queue, results):
-            for slot, i in waiting.pop(key):
-                slot.fill(i, d)
-                slot.missing -= 1
-        queue.clear()
-
-    def _ready(self, pending: deque[_Pending]) -> Iterator[EpisodeSample]:
-        while pending and pending[0].missing == 0:
-            slot = pending.popleft()
-            yield self._finish(slot)
-
-    def _finish(self, slot: _Pending) -> EpisodeSample:
-        sample = slot.sample
+    def finish(self, sample: EpisodeSample, stats: list[tuple[float, float, float]]) -> None:
         episode = DepthRange()
         source = self.ranges.setdefault(str(sample.meta.get("source", "")), DepthRange())
-        for r in slot.ranges:  # in frame order, so the sums (and the metadata) never depend on batching
+        for r in stats:  # in frame order, so the sums (and the metadata) never depend on batching
             episode.add(*r)
             source.add(*r)
-        sample.per_frame[DEPTH_SUFFIX] = slot.sink if isinstance(slot.sink, list) else slot.sink.finish()
         sample.meta["depth"] = {
             "store": self.config.store,
             "resolution": self.config.resolution,
             "model": self.fingerprint,
             **episode.to_dict(),
         }
-        return sample
