@@ -191,7 +191,8 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         ]
     )
     skipped: list[tuple[int, SkipEntry]] = []  # (unit, entry), in unit order
-    depth_counts = {"frames": 0, "computed": 0, "cache_hits": 0}
+    # Per model stage (depth, latents): its counters, summed over written episodes and journaled.
+    model_counts = {n: {"frames": 0, "computed": 0, "cache_hits": 0} for n in MODEL_STAGES if getattr(cfg, n, None)}
     dedup = DuplicateIndex(cfg.filters.duplicates if cfg.filters else None)
     start, shards = 0, []
     if resumed:
@@ -199,7 +200,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         start = last["next_unit"]
         stats = BuildStats.from_json(last["stats"])
         skipped = [(u, SkipEntry.model_validate(e)) for u, e in last["skipped"]]
-        depth_counts = dict(last.get("depth") or depth_counts)
+        model_counts = {name: dict(last.get(name) or c) for name, c in model_counts.items()}
         dedup = DuplicateIndex(dedup.cfg, last.get("dedup"))
         shards = [ShardInfo(**line["shard"]) for line in resumed if line.get("shard")]
         if start == len(refs) and (out / MANIFEST).exists():
@@ -221,7 +222,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     spool = out / SPOOL / str(os.getpid())  # this run's in-flight episodes (shards/spool.py)
     eng = _engine(engine, workers, spool)
     writer = ShardWriter(out, cfg.shards.max_bytes, first_index=len(shards))
-    depth = _depth_stage(cfg, depth_cache, spool)
+    stages = _model_stages(cfg, depth_cache, spool)
     # Every unit's outcome in unit order: (unit, source, skip entry or None for a sample). The
     # depth stage reads ahead, so outcomes are settled only as the writer reaches them; that
     # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
@@ -251,13 +252,17 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             "next_unit": next_unit,
             "stats": stats.to_json(),
             "skipped": [(u, e.model_dump(mode="json")) for u, e in skipped],
-            "depth": dict(depth_counts),
+            **{name: dict(c) for name, c in model_counts.items()},
             "dedup": dedup.state(),
         }
 
     show = sys.stderr.isatty() if progress is None else progress
     bar = _progress(len(refs), start, show)
-    stream = depth.process(samples()) if depth is not None else samples()
+    stream = samples()
+    chain = [stream]
+    for st in stages:  # depth, then latents: each reads ahead of the writer on its own
+        stream = st.process(stream)
+        chain.append(stream)
     last_journaled = start
     try:
         for sample in stream:
@@ -272,8 +277,9 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             writer.write(sample)
             release(sample)
             stats.add_episode(source_index, sample)
-            for k in depth_counts:
-                depth_counts[k] += sample.counters.get(f"depth_{k}", 0)
+            for name, c in model_counts.items():
+                for k in c:
+                    c[k] += sample.counters.get(f"{name}_{k}", 0)
             if writer.shard_is_full:  # close right after the episode that filled it
                 shards.append(writer.close_shard())
                 journal.append(journal_line(shards[-1], unit + 1))
@@ -291,9 +297,10 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         bar.close()
         # Close the generator chain first: it shuts the worker pool down while the lock is still
         # held, so no worker writes a spool file after the cleanup below.
-        stream.close()
-        if depth is not None:
-            depth.close()
+        for gen in reversed(chain):
+            gen.close()
+        for st in stages:
+            st.close()
         shutil.rmtree(spool, ignore_errors=True)
 
     all_skips = [e for _, e in listing_skips] + [e for _, e in skipped]
@@ -307,7 +314,9 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         report.filters = {k: FilterCounts(**v) for k, v in filter_report(stats.sources, all_skips).items()}
     if cfg.depth is not None:
         # Counted per written episode (and journaled), so a resumed build reports all its frames.
-        report.depth = depth_counts
+        report.depth = model_counts["depth"]
+    if cfg.latents is not None:
+        report.latents = model_counts["latents"]
     manifest = Manifest(
         tool=ToolInfo(version=__version__),
         seed=cfg.pairs.seed,
@@ -321,6 +330,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             bytes=sum(s.bytes for s in shards),
         ),
         report=report,
+        latents=next((st.info() for st in stages if st.name == "latents"), None),
     )
     (out / REPORT).unlink(missing_ok=True)  # a failed earlier build's report no longer applies
     manifest.write(out)
@@ -343,10 +353,24 @@ def _engine(name: str, workers: int | None, spool: Path):
     raise BuildError(f"unknown engine {name!r}; available: embedded")
 
 
-def _depth_stage(cfg: PipelineConfig, cache_dir, spool: Path):
-    depth_cfg = getattr(cfg, "depth", None)
-    if depth_cfg is None:
-        return None
-    from uniskill_data.stages.depth import DepthStage
+MODEL_STAGES = ("depth", "latents")  # pipeline keys of the per-frame model stages, in the order they run
 
-    return DepthStage(depth_cfg, cache_dir, spool_dir=spool)
+
+def _model_stages(cfg: PipelineConfig, cache_dir, spool: Path) -> list:
+    """The per-frame model stages the pipeline asks for, in the order they run. They share one
+    cache directory (their entries differ by model fingerprint and variant)."""
+    stages = []
+    try:
+        if getattr(cfg, "depth", None) is not None:
+            from uniskill_data.stages.depth import DepthStage
+
+            stages.append(DepthStage(cfg.depth, cache_dir, spool_dir=spool))
+        if getattr(cfg, "latents", None) is not None:
+            from uniskill_data.stages.latents import LatentsStage
+
+            stages.append(LatentsStage(cfg.latents, cache_dir, spool_dir=spool))
+    except BaseException:
+        for st in stages:
+            st.close()
+        raise
+    return stages

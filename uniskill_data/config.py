@@ -152,6 +152,45 @@ class DepthConfig(BaseModel):
         return v
 
 
+VAE_HF_REPO = "timbrooks/instruct-pix2pix"  # the FSD's VAE: Stable Diffusion 1.5's, in InstructPix2Pix's vae/
+
+
+class LatentsConfig(_Strict):
+    """Pipeline key ``latents:``: a frozen VAE's latent of every stored frame (README "Latents").
+    Without it, no latents are computed."""
+
+    model: Path = Field(description="A diffusers AutoencoderKL folder, or a checkpoint folder with a vae/ subfolder "
+                        f"(InstructPix2Pix: {VAE_HF_REPO}).")
+    resolution: int = Field(default=256, ge=8, le=4096, description="VAE input size (frames resized to it), a multiple of 8.")
+    dtype: Literal["fp16", "fp32"] = Field(default="fp16", description="Stored dtype of the latents.")
+    scale: float | None = Field(default=None, gt=0, description="Latent scale; null: the VAE config's scaling_factor.")
+    logvar: bool = Field(default=False, description="Also store the log-variance (to sample as InstructPix2Pix does).")
+    batch_size: int = Field(default=8, ge=1, le=4096, description="Frames gathered (across episodes) per step.")
+    device: str = Field(default="auto", description="auto (cuda if available, else cpu), cpu, cuda, cuda:N, mps.")
+    precision: Literal["fp32", "fp16", "bf16"] = Field(
+        default="fp32", description="Compute dtype of the encoder (fp32: the VAE's fp16 overflows on some inputs).")
+    threads: int | None = Field(default=None, ge=1, le=1024, description="CPU inference threads (default: all cores).")
+
+    @field_validator("model", mode="before")
+    @classmethod
+    def _expand(cls, v: Any) -> Any:
+        return Path(v).expanduser() if isinstance(v, str | Path) else v
+
+    @field_validator("resolution")
+    @classmethod
+    def _multiple_of_8(cls, v: int) -> int:
+        if v % 8:
+            raise ValueError(f"must be a multiple of 8 (the VAE downsamples by 8), got {v}; use {max(8, v // 8 * 8)} or {v // 8 * 8 + 8}")
+        return v
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
+            raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
+        return v
+
+
 class PipelineConfig(_Strict):
     """A whole pipeline file."""
 
@@ -160,6 +199,7 @@ class PipelineConfig(_Strict):
     frames: FramesConfig = FramesConfig()
     shards: ShardsConfig = ShardsConfig()
     depth: DepthConfig | None = Field(default=None, description="Depth-Anything-V2 depth per stored frame.")
+    latents: LatentsConfig | None = Field(default=None, description="VAE latents per stored frame.")
     # Curation (README "Curation"): each absent by default, so a plain build is unchanged.
     filters: FiltersConfig | None = Field(default=None, description="Frame, pair and episode filters.")
     splits: SplitsConfig | None = Field(default=None, description="train/val/test by a stable hash of (source, group).")

@@ -80,8 +80,9 @@ def resolve_paths(data: dict[str, Any], base: Path) -> None:
     for entry in sources if isinstance(sources, list) else []:  # a non-list is the schema's error to report
         if isinstance(entry, dict) and isinstance(entry.get("path"), str):
             entry["path"] = resolve(entry["path"])
-    if isinstance(data.get("depth"), dict) and isinstance(data["depth"].get("model"), str):
-        data["depth"]["model"] = resolve(data["depth"]["model"])
+    for key in ("depth", "latents"):  # the frozen models' checkpoint folders
+        if isinstance(data.get(key), dict) and isinstance(data[key].get("model"), str):
+            data[key]["model"] = resolve(data[key]["model"])
 
 
 def check_overrides(path: str | Path, overrides: list[str]) -> None:

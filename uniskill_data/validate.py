@@ -12,6 +12,9 @@ from uniskill_data.shards.manifest import load_manifest
 from uniskill_data.shards.reader import iter_shard
 from uniskill_data.stages.transforms import decode_frame
 
+LATENT_SUFFIX = "latent.npy"  # stages/latents.py (not imported: it pulls in the VAE's libraries)
+_DTYPES = {"fp16": "float16", "fp32": "float32"}
+
 
 @dataclass
 class ValidationResult:
@@ -65,6 +68,7 @@ def validate_dataset(directory: str | Path, decode: bool = True) -> ValidationRe
                             break
                 except (KeyError, TypeError, ValueError) as exc:
                     res.problems.append(f"shard {entry.path}: sample {ep.key}: {ep.key}.json has no valid {exc}")
+                _check_latents(res, entry.path, ep, manifest.latents)
                 if decode:
                     for i, blob in enumerate(ep.frames):
                         try:
@@ -72,6 +76,8 @@ def validate_dataset(directory: str | Path, decode: bool = True) -> ValidationRe
                         except ShardError:
                             res.problems.append(f"shard {entry.path}: sample {ep.key}: frame {i} does not decode")
                     for suffix, blobs in ep.per_frame.items():
+                        if suffix == LATENT_SUFFIX:
+                            continue  # parsed by _check_latents
                         for i, blob in enumerate(blobs):
                             if _decode_extra(suffix, blob) is None:
                                 res.problems.append(f"shard {entry.path}: sample {ep.key}: {i:06d}.{suffix} does not decode")
@@ -84,6 +90,36 @@ def validate_dataset(directory: str | Path, decode: bool = True) -> ValidationRe
             if got != want:
                 res.problems.append(f"shard {entry.path}: {got} {what}, manifest says {want}")
     return res
+
+
+def _check_latents(res: ValidationResult, shard: str, ep, info) -> None:
+    """Every stored latent parses as .npy with the manifest's shape and dtype; latents in the
+    shard without ``latents`` in the manifest (or the reverse) are a problem too."""
+    import io
+
+    import numpy as np
+
+    blobs = ep.per_frame.get(LATENT_SUFFIX)
+    where = f"shard {shard}: sample {ep.key}"
+    if info is None:
+        if blobs is not None:
+            res.problems.append(f"{where}: has {LATENT_SUFFIX} members but the manifest has no `latents`")
+        return
+    if blobs is None:
+        res.problems.append(f"{where}: no {LATENT_SUFFIX} members, but the manifest says the dataset has latents")
+        return
+    want_shape, want_dtype = tuple(info.shape), np.dtype(_DTYPES.get(info.dtype, info.dtype))
+    for i, blob in enumerate(blobs):
+        try:
+            arr = np.load(io.BytesIO(blob), allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            res.problems.append(f"{where}: {i:06d}.{LATENT_SUFFIX} is not a valid .npy ({exc})")
+            continue
+        if arr.shape != want_shape or arr.dtype != want_dtype:
+            res.problems.append(f"{where}: {i:06d}.{LATENT_SUFFIX} is {arr.dtype} {list(arr.shape)}, "
+                                f"the manifest says {want_dtype} {list(want_shape)}")
+        elif not np.isfinite(arr).all():
+            res.problems.append(f"{where}: {i:06d}.{LATENT_SUFFIX} holds non-finite values")
 
 
 def _decode_extra(suffix: str, blob: bytes):

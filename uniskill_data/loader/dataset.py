@@ -57,6 +57,7 @@ class PairDataset(IterableDataset):
         rank: int | None = None,
         world_size: int | None = None,
         with_depth: bool = True,
+        with_latents: bool = True,
         balance: Balance = "drop",
         spans: bool = False,
         max_open_shards: int = 64,
@@ -96,6 +97,7 @@ class PairDataset(IterableDataset):
         if not (0 <= self.rank < self.world_size):
             raise UniskillError(f"rank {self.rank} is outside world_size {self.world_size}; pass both rank and world_size")
         self.with_depth = with_depth
+        self.with_latents = with_latents
         self.balance = balance
         self.spans = spans
         self.max_open_shards = max(1, max_open_shards)
@@ -322,7 +324,8 @@ class PairDataset(IterableDataset):
         for w0 in range(0, len(mine), self.max_open_shards):  # windows of this consumer's shards
             window = mine[w0 : w0 + self.max_open_shards]
             streams = [
-                shard_refs(self.root / s.path, s.path, own, c, self._pairs_of, with_depth=self.with_depth, keep=keep)
+                shard_refs(self.root / s.path, s.path, own, c, self._pairs_of, with_depth=self.with_depth,
+                           with_latents=self.with_latents, keep=keep)
                 for s, c, own in window
             ]
             rng = episode_rng(self.seed, self.epoch, "interleave", split.rank, split.worker, w0, *salt)
@@ -423,4 +426,13 @@ class PairDataset(IterableDataset):
 
             out["depth_t"] = torch.from_numpy(decode_depth(ctx.depth[t]))
             out["depth_tk"] = torch.from_numpy(decode_depth(ctx.depth[j]))
+        if ctx.latents:  # the stored VAE latent: (C, h, w) scaled mean [+ log-variance] (stages/latents.py)
+            from uniskill_data.stages.latents import decode_latent
+
+            for name, i in (("t", t), ("tk", j)):
+                arr = decode_latent(ctx.latents[i])
+                if arr.ndim == 4:  # (2, C, h, w): mean and log-variance
+                    out[f"latent_logvar_{name}"] = torch.from_numpy(np.array(arr[1]))
+                    arr = arr[0]
+                out[f"latent_{name}"] = torch.from_numpy(np.array(arr))
         return out

@@ -29,6 +29,7 @@ class EpisodeContext:
     meta: dict
     frames: dict[int, bytes]
     depth: dict[int, bytes] = field(default_factory=dict)
+    latents: dict[int, bytes] = field(default_factory=dict)
     arrays: dict = field(default_factory=dict)
 
 
@@ -39,19 +40,21 @@ class PairRef:
     j: int
 
 
-def episode_refs(ep: StoredEpisode, pairs: np.ndarray, *, with_depth: bool) -> list[PairRef]:
+def episode_refs(ep: StoredEpisode, pairs: np.ndarray, *, with_depth: bool, with_latents: bool = True) -> list[PairRef]:
     """References for ``pairs`` (rows t, j) of a stored episode; keeps only their frames."""
     used = sorted({int(i) for i in pairs.reshape(-1)})
     n = len(ep.frames)
     if used and (used[0] < 0 or used[-1] >= n):
         raise ShardError(f"shard {ep.shard}: sample {ep.key}: pair index outside its {n} frames")
     depth = ep.per_frame.get("depth.png") if with_depth else None
+    latents = ep.per_frame.get("latent.npy") if with_latents else None
     ctx = EpisodeContext(
         shard=ep.shard,
         key=ep.key,
         meta={k: ep.meta.get(k) for k in _META_KEYS},
         frames={i: ep.frames[i] for i in used},
         depth={i: depth[i] for i in used} if depth else {},
+        latents={i: latents[i] for i in used} if latents else {},
         arrays={k: v for k, v in ep.arrays.items() if k in ("actions", "state")},
     )
     return [PairRef(ctx, int(t), int(j)) for t, j in pairs]
@@ -65,6 +68,7 @@ def shard_refs(
     pairs_of: Callable[[StoredEpisode, int], np.ndarray | None],
     *,
     with_depth: bool,
+    with_latents: bool = True,
     keep: Callable[[dict], bool] | None = None,
 ) -> Iterator[PairRef | None]:
     """The references of one shard at the local ordinals ``own`` (sorted; a repeat allowed).
@@ -85,7 +89,7 @@ def shard_refs(
         if pairs is None:
             yield from (None for _ in mine)
             continue
-        refs = episode_refs(ep, pairs[np.unique(mine)], with_depth=with_depth)
+        refs = episode_refs(ep, pairs[np.unique(mine)], with_depth=with_depth, with_latents=with_latents)
         by_ordinal = dict(zip(np.unique(mine).tolist(), refs))
         yield from (by_ordinal[int(o)] for o in mine)
     if pos != expected_pairs:

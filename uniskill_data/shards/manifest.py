@@ -95,8 +95,21 @@ class Report(_Model):
     inputs: int = Field(description="Episodes listed by the sources (built + skipped + held out).")
     skipped: list[SkipEntry] = Field(default_factory=list)
     depth: dict[str, int] | None = Field(default=None, description="{frames, computed, cache_hits}")
+    latents: dict[str, int] | None = Field(default=None, description="{frames, computed, cache_hits}")
     filters: dict[str, FilterCounts] | None = Field(default=None, description="Per source, when `filters:` is set.")
     holdout: list[SkipEntry] = Field(default_factory=list, description="Held-out episodes (prompts), in no split.")
+
+
+class LatentsInfo(_Model):
+    """How the stored latents were made (``latents:``): a reader uses them only for the same VAE."""
+
+    model: str = Field(description="VAE fingerprint: sha256 of its config and weights as loaded (stages/latents.py).")
+    resolution: int = Field(description="VAE input size: frames were resized to it before encoding.")
+    dtype: str = Field(description="Stored dtype: fp16 or fp32.")
+    shape: list[int] = Field(description="Per-frame array shape: (C, h, w), or (2, C, h, w) with the log-variance.")
+    scale: float = Field(description="The latent mean is stored multiplied by this (the VAE's scaling_factor).")
+    logvar: bool = Field(description="Whether the log-variance is stored (unscaled) after the mean.")
+    member: str = Field(default="latent.npy", description="Per-frame member suffix: {key}.{i:06d}.latent.npy.")
 
 
 class ToolInfo(_Model):
@@ -113,6 +126,7 @@ class Manifest(_Model):
     shards: list[ShardEntry]
     totals: Totals
     report: Report
+    latents: LatentsInfo | None = Field(default=None, description="The stored latents' VAE and layout, when built with latents:.")
 
     @property
     def k_range(self) -> tuple[float, float]:

@@ -48,7 +48,8 @@ def _finish(key: str, parts: dict[str, bytes], shard: str) -> StoredEpisode:
     except KeyError as exc:
         raise ShardError(f"shard {shard}: sample {key}: missing frame member {key}.{exc.args[0]}") from None
     for part in list(parts):
-        if part.endswith(".npy"):
+        # Episode arrays ("actions.npy"); a per-frame one ("000012.latent.npy") is an extra.
+        if part.endswith(".npy") and not part.partition(".")[0].isdigit():
             try:
                 ep.arrays[part[:-4]] = np.load(io.BytesIO(parts.pop(part)), allow_pickle=False)
             except (ValueError, OSError) as exc:
