@@ -118,6 +118,7 @@ def _check_latents(res: ValidationResult, shard: str, ep, info) -> None:
         if arr.shape != want_shape or arr.dtype != want_dtype:
             res.problems.append(f"{where}: {i:06d}.{LATENT_SUFFIX} is {arr.dtype} {list(arr.shape)}, "
                                 f"the manifest says {want_dtype} {list(want_shape)}")
+            break  # one line per sample: the other frames were written the same way
         elif not np.isfinite(arr).all():
             res.problems.append(f"{where}: {i:06d}.{LATENT_SUFFIX} holds non-finite values")
 

@@ -34,9 +34,37 @@ def check_manifest(path: str | Path, cfg: TrainConfig):
     return manifest
 
 
-def to_tensors(items: list[dict], size: int, depth: bool) -> dict:
-    """uint8 (H, W, 3) frames -> float (B, 3, size, size) in [0, 1]; depth -> (B, size, size)."""
+def latents_plan(manifest, fsd, cfg: TrainConfig) -> tuple[bool, str | None]:
+    """Whether the latents stored in the dataset can replace FSD's on-the-fly VAE encode, and
+    why (None: pixel space, nothing to say). Only for the same VAE (its weights' fingerprint),
+    input size and scale: anything else would train on another model's latents."""
+    if fsd.vae is None:
+        return False, None
+    info = manifest.latents
+    if info is None:
+        return False, "encoding latents on the fly: the dataset has no stored latents (build it with latents:)"
+    from uniskill_data.stages.latents import vae_fingerprint
+
+    mine = vae_fingerprint(fsd.vae)
+    scale = float(fsd.vae.config.scaling_factor)
+    if info.model != mine:
+        why = f"its latents were made by another VAE (fingerprint {info.model}, this model's VAE is {mine})"
+    elif info.resolution != cfg.data.image_size:
+        why = f"its latents were made at {info.resolution} px and data.image_size is {cfg.data.image_size}"
+    elif abs(info.scale - scale) > 1e-12 * scale:
+        why = f"its latents are scaled by {info.scale}, this VAE's scaling_factor is {scale}"
+    else:
+        return True, f"using the dataset's stored latents (VAE {mine}, {info.resolution} px, {info.dtype}): no VAE encode"
+    return False, f"encoding latents on the fly: {why}"
+
+
+def to_tensors(items: list[dict], size: int, depth: bool, latents: bool = False) -> dict:
+    """uint8 (H, W, 3) frames -> float (B, 3, size, size) in [0, 1]; depth -> (B, size, size);
+    stored latents -> float (B, C, h, w)."""
     out = {}
+    if latents:
+        for key in ("latent_t", "latent_tk"):
+            out[key] = torch.stack([it[key] for it in items]).float()
     for key in ("frame_t", "frame_tk"):
         x = torch.stack([it[key] for it in items]).permute(0, 3, 1, 2).float().div_(255)
         out[key] = _resize(x, size)
@@ -56,11 +84,11 @@ def _resize(x: torch.Tensor, size: int) -> torch.Tensor:
 class Collate:
     """A DataLoader collate_fn (picklable, so that it runs in the workers)."""
 
-    def __init__(self, size: int, depth: bool):
-        self.size, self.depth = size, depth
+    def __init__(self, size: int, depth: bool, latents: bool = False):
+        self.size, self.depth, self.latents = size, depth, latents
 
     def __call__(self, items: list[dict]) -> dict:
-        return to_tensors(items, self.size, self.depth)
+        return to_tensors(items, self.size, self.depth, self.latents)
 
 
 def _one_thread(_worker_id: int) -> None:
@@ -81,15 +109,15 @@ class PairStream:
     come next, at any number of workers, without decoding the batches before it.
     """
 
-    def __init__(self, manifest_path: str | Path, cfg: TrainConfig):
+    def __init__(self, manifest_path: str | Path, cfg: TrainConfig, latents: bool = False):
         from uniskill_data import PairDataset
 
         d = cfg.data
         self.cfg = cfg
         # balance="drop": every rank gets the same number of pairs, so DDP ranks stay in step
         self.dataset = PairDataset(manifest_path, mode="random", seed=cfg.seed, k_seconds=d.k_seconds,
-                                   shuffle_buffer=d.shuffle_buffer, with_depth=cfg.isd.depth, balance="drop")
-        self.collate = Collate(d.image_size, cfg.isd.depth)
+                                   shuffle_buffer=d.shuffle_buffer, with_depth=cfg.isd.depth, with_latents=latents, balance="drop")
+        self.collate = Collate(d.image_size, cfg.isd.depth, latents)
         self.epoch = 0
         self.batches = 0
         self._live = None

@@ -10,6 +10,7 @@ position all come from the latest checkpoint.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from pathlib import Path
@@ -19,6 +20,8 @@ import torch
 from uniskill_training import checkpoint
 from uniskill_training.config import TrainConfig, config_diff, dump_config, load_config, read_yaml
 from uniskill_training.errors import TrainError
+
+log = logging.getLogger("uniskill_training")
 
 # Keys a resumed run may change: how long it trains and how it reports, never what it trains.
 RESUMABLE_KEYS = {"max_steps", "device", "log_every", "ckpt_every", "keep_checkpoints", "sample_every",
@@ -68,7 +71,7 @@ def train(manifest: str | Path, run: str | Path, *, config: str | None = None, o
           max_steps: int | None = None, device: str | None = None, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from uniskill_training.data import PairStream, check_manifest
+    from uniskill_training.data import PairStream, check_manifest, latents_plan
     from uniskill_training.model import SkillModel
     from uniskill_training.samples import write_grid
     from uniskill_training.weights import check_weights
@@ -77,7 +80,7 @@ def train(manifest: str | Path, run: str | Path, *, config: str | None = None, o
     # -- config, checks: everything that can fail does so before anything heavy is built -------
     cfg = resolve_run_config(run, config, list(overrides), max_steps, device)
     check_weights(cfg)
-    check_manifest(manifest, cfg)
+    built = check_manifest(manifest, cfg)
     rank, world = _distributed()
     dev = pick_device(cfg.device)
     if dev.type == "cuda" and world > 1:
@@ -93,7 +96,10 @@ def train(manifest: str | Path, run: str | Path, *, config: str | None = None, o
     opt = torch.optim.AdamW(params, lr=o.lr, betas=o.betas, weight_decay=o.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / (o.warmup_steps + 1)))
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)  # timesteps, noise, CFG dropout
-    stream = PairStream(manifest, cfg)
+    use_latents, why = latents_plan(built, model.fsd, cfg)
+    if why and rank == 0:
+        (log.info if use_latents else log.warning)("%s: %s", manifest, why)  # once, at start
+    stream = PairStream(manifest, cfg, latents=use_latents)
     step = 0
 
     # -- resume --------------------------------------------------------------------------------

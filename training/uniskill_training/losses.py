@@ -21,11 +21,13 @@ def cfg_masks(n: int, cfg: FSDConfig, generator: torch.Generator) -> tuple[torch
 
 
 def diffusion_loss(fsd, target: torch.Tensor, frame_t: torch.Tensor, z: torch.Tensor, schedule,
-                   generator: torch.Generator) -> torch.Tensor:
+                   generator: torch.Generator, x0: torch.Tensor | None = None,
+                   cond: torch.Tensor | None = None) -> torch.Tensor:
     """Epsilon-prediction MSE. ``target`` and ``frame_t`` are images in [-1, 1]; every random
-    draw (timestep, noise, dropout) comes from ``generator`` so that a resumed run repeats it."""
-    x0 = fsd.encode(target)
-    cond = fsd.encode(frame_t)
+    draw (timestep, noise, dropout) comes from ``generator`` so that a resumed run repeats it.
+    ``x0`` / ``cond``: their latents stored in the dataset (stages/latents.py), when given."""
+    x0 = fsd.encode(target) if x0 is None else x0
+    cond = fsd.encode(frame_t) if cond is None else cond
     n = len(x0)
     drop_image, drop_skill = cfg_masks(n, fsd.cfg, generator)
     t = torch.randint(0, schedule.config.num_train_timesteps, (n,), generator=generator)

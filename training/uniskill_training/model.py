@@ -31,7 +31,8 @@ class SkillModel(nn.Module):
     def forward(self, batch: dict, generator: torch.Generator) -> torch.Tensor:
         """The training loss (forward, so that DDP sees it)."""
         z = self.skills(batch)
-        return diffusion_loss(self.fsd, batch["frame_tk"] * 2 - 1, batch["frame_t"] * 2 - 1, z, self.schedule, generator)
+        return diffusion_loss(self.fsd, batch["frame_tk"] * 2 - 1, batch["frame_t"] * 2 - 1, z, self.schedule, generator,
+                              x0=batch.get("latent_tk"), cond=batch.get("latent_t"))  # stored latents, if used
 
     @torch.no_grad()
     def predict(self, batch: dict, generator: torch.Generator) -> torch.Tensor:
