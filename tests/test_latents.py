@@ -324,3 +324,30 @@ def test_trainer_encodes_on_the_fly_for_another_vae_and_says_why(video_dir, tmp_
     encodes, said = _train_counting_encodes(tmp_path / "ds", tmp_path / "run", monkeypatch, caplog)
     assert encodes == 2 * 2  # I_t and I_t+k, each of the 2 steps
     assert "encoding latents on the fly: its latents were made by another VAE" in said and m.latents.model in said
+
+
+def test_depth_cache_keys_are_those_of_the_depth_stage_before_it_was_generalised(tmp_path):
+    """An existing depth cache stays warm: an entry written at the key the old depth stage
+    computed (spelled out here from its code: sha256 of the checkpoint files' names and bytes,
+    the variant string, blake2b of the frame) is a hit for the stage today."""
+    from importlib.metadata import version
+
+    from uniskill_data.depth_cache import CachedDepth, CacheSpace, DepthCache
+    from uniskill_data.stages.depth import DEPTH_SUFFIX, DepthConfig, DepthStage
+
+    ckpt = save_tiny_checkpoint(tmp_path / "depth")
+    h = hashlib.sha256()
+    for p in sorted(ckpt.iterdir()):
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    old = CacheSpace(model=h.hexdigest()[:32], resolution=28,
+                     variant=f"bilinear-minmax-v2/png16/cpu/fp32/torch-{version('torch')}/transformers-{version('transformers')}")
+    sample = make_sample("ep0", [3])
+    rgb = decode_frame(sample.frames[0])
+    key = hashlib.blake2b(np.asarray(rgb.shape, np.int64).tobytes() + b"uint8" + rgb.tobytes(), digest_size=16).digest()
+    with DepthCache(tmp_path / "cache") as cache:
+        cache.put_many(old, [(key, CachedDepth(b"sentinel", 0.0, 1.0, 0.5))])
+    stage = DepthStage(DepthConfig(model=ckpt, resolution=28, device="cpu"), tmp_path / "cache")
+    (out,) = stage.process([sample])
+    assert stage.space == old and stage.stats == {"frames": 1, "computed": 0, "cache_hits": 1}
+    assert out.per_frame[DEPTH_SUFFIX] == [b"sentinel"]
+    stage.close()
