@@ -351,3 +351,24 @@ def test_depth_cache_keys_are_those_of_the_depth_stage_before_it_was_generalised
     assert stage.space == old and stage.stats == {"frames": 1, "computed": 0, "cache_hits": 1}
     assert out.per_frame[DEPTH_SUFFIX] == [b"sentinel"]
     stage.close()
+
+
+def test_inspect_logs_the_decoded_latent_beside_the_frame(latent_build, vae_path):
+    from diffusers import AutoencoderKL
+    from rerun.chunk import RrdReader
+
+    from uniskill_data.stages.latents import latent_previewer
+    from uniskill_data.viz.rerun_export import export
+
+    _, tmp, cold = latent_build
+    export(tmp / "cold", tmp / "l.rrd", limit=1, latents_preview=True)
+    paths = {c.entity_path for c in RrdReader(tmp / "l.rrd").stream()}
+    assert "/episodes/video_folder/0/latent_preview" in paths and "/episodes/video_folder/0/frame" in paths
+    blob = stored(tmp / "cold")[0].per_frame[LATENT_SUFFIX][2]
+    vae = AutoencoderKL.from_pretrained(str(vae_path)).eval()
+    with torch.no_grad():
+        ref = vae.decode(torch.from_numpy(decode_latent(blob).astype(np.float32))[None] / vae.config.scaling_factor).sample[0]
+    ref = ((ref.clamp(-1, 1) + 1) * 127.5).permute(1, 2, 0).numpy()
+    img = latent_previewer(cold)(blob)
+    assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8
+    assert np.abs(img.astype(np.float32) - ref).max() <= 0.51

@@ -1,4 +1,4 @@
-"""``uniskill-data inspect DIR --save FILE.rrd [--limit N] [--source NAME] [--episode ID] [--spawn | --serve]``
+"""``uniskill-data inspect DIR --save FILE.rrd [--limit N] [--source NAME] [--episode ID] [--latents-preview] [--spawn | --serve]``
 
 The recording comes with a layout built around one pair (``viz/blueprint.py``)."""
 
@@ -19,6 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", metavar="NAME", help="only the episodes of this source (its name in the manifest)")
     p.add_argument("--episode", metavar="ID",
                    help="only this episode (its episode id; the pair views show it); with --source, of that source")
+    p.add_argument("--latents-preview", action="store_true",
+                   help="also log the VAE decoder's image of each stored latent beside the frame (loads the VAE)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--spawn", action="store_true", help="open a local Rerun viewer")
     g.add_argument("--serve", action="store_true", help="serve over gRPC for a remote viewer (Ctrl-C to stop)")
@@ -32,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     if not (args.save or args.spawn or args.serve):
         raise UniskillError("inspect needs --save FILE.rrd, --spawn or --serve")
     counts = export(args.dataset, args.save, limit=args.limit or None, spawn=args.spawn, serve=args.serve,
-                    source=args.source, episode=args.episode)
+                    source=args.source, episode=args.episode, latents_preview=args.latents_preview)
     where = f" to {args.save}" if args.save else ""
     print(f"logged {counts['episodes']} episodes and {counts['pairs']} pairs{where}")
     if args.serve:

@@ -224,3 +224,28 @@ class LatentsStage(FrameModelStage):
 
     def finish(self, sample: EpisodeSample, stats: list[tuple[float, float, float]]) -> None:
         sample.meta["latents"] = self.info()
+
+
+def latent_previewer(manifest, model: str | Path | None = None):
+    """A function stored ``.latent.npy`` blob -> uint8 HxWx3: the VAE decoder's image of the
+    stored latent (``inspect --latents-preview``), with the VAE the latents were made with
+    (``model``, else the manifest's ``latents.model`` path), checked by fingerprint."""
+    import torch
+
+    info = manifest.latents
+    if info is None:
+        raise LatentsError("--latents-preview: the dataset has no stored latents (build it with latents:)")
+    path = Path(model or (manifest.pipeline.get("latents") or {}).get("model", ""))
+    vae = load_vae(path)
+    if vae_fingerprint(vae) != info.model:
+        raise LatentsError(f"--latents-preview: the VAE at {path} is not the one the latents were made with "
+                           f"(fingerprint {vae_fingerprint(vae)}, the manifest's {info.model})")
+
+    def preview(blob: bytes) -> np.ndarray:
+        arr = decode_latent(blob)
+        mean = arr[0] if arr.ndim == 4 else arr
+        with torch.inference_mode():
+            img = vae.decode(torch.from_numpy(mean.astype(np.float32))[None] / info.scale).sample[0]
+        return ((img.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(1, 2, 0).numpy()
+
+    return preview

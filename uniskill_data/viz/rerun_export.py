@@ -6,6 +6,7 @@ Entity layout (one recording, application id ``uniskill-data``)::
     episodes/<source>/<n>/frame      every stored frame, on the ``frame`` (source index) and
                                      ``time`` (seconds) timelines, JPEG/PNG bytes as stored
     episodes/<source>/<n>/depth      the depth map, when the dataset has one
+    episodes/<source>/<n>/latent_preview  the VAE decoder's image of the stored latent (--latents-preview)
     episodes/<source>/<n>/info       TextDocument: episode id, camera, embodiment, fps, language
     pairs/<source>/<n>/frame_t       each pair's two frames, on the ``pair`` timeline (and at
     pairs/<source>/<n>/frame_tk      its anchor on ``frame`` and ``time``) ...
@@ -98,7 +99,7 @@ def log_manifest(rec, manifest: Manifest, root: Path) -> None:
                         rr.BarChart(counts, abscissa=centers, widths=widths, color=color), static=True)
 
 
-def log_episode(rec, n: int, ep: StoredEpisode, pair_counter: int) -> int:
+def log_episode(rec, n: int, ep: StoredEpisode, pair_counter: int, preview=None) -> int:
     """Log one episode and its pairs; returns the number of pairs."""
     import rerun as rr
 
@@ -109,6 +110,7 @@ def log_episode(rec, n: int, ep: StoredEpisode, pair_counter: int) -> int:
     ts, idx = meta["timestamps"], meta["source_indices"]
     rec.log(f"{base}/info", rr.TextDocument(_episode_text(meta, ep.shard), media_type="text/markdown"), static=True)
     depth = ep.per_frame.get("depth.png")
+    latents = ep.per_frame.get("latent.npy") if preview is not None else None
 
     def depth_image(i: int):
         return rr.EncodedDepthImage(blob=depth[i], media_type="image/png", meter=65535.0)
@@ -119,6 +121,8 @@ def log_episode(rec, n: int, ep: StoredEpisode, pair_counter: int) -> int:
         rec.log(f"{base}/frame", rr.EncodedImage(contents=blob, media_type=media))
         if depth is not None:
             rec.log(f"{base}/depth", depth_image(i))
+        if latents is not None:  # decoded, unlike the frames: a latent is no image
+            rec.log(f"{base}/latent_preview", rr.Image(preview(latents[i])))
     rec.reset_time()
     for p, (t, j) in enumerate(meta["pairs"]):
         rec.set_time("pair", sequence=pair_counter + p)
@@ -176,7 +180,7 @@ def _episode_text(meta: dict, shard: str) -> str:
 
 def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | None = None,
            spawn: bool = False, serve: bool = False, source: str | None = None,
-           episode: str | None = None) -> dict:
+           episode: str | None = None, latents_preview: bool = False) -> dict:
     """Log ``dataset`` (narrowed by ``source`` / ``episode``, at most ``limit`` episodes) to the
     chosen sinks, with the pair blueprint. Returns {episodes, pairs[, url]}."""
     import rerun as rr
@@ -188,6 +192,11 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
         what = " ".join(x for x in (f"--source {source}" if source else "", f"--episode {episode}" if episode else "") if x)
         raise UniskillError(f"{what}: no such episode in {root}")
 
+    preview = None
+    if latents_preview:
+        from uniskill_data.stages.latents import latent_previewer
+
+        preview = latent_previewer(manifest)
     rec = rr.RecordingStream("uniskill-data", recording_id=str(Path(dataset).resolve()))
     # All sinks at once: each of rec.save / spawn / serve_grpc alone *replaces* the others.
     sinks, counts = [], {}
@@ -207,7 +216,7 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
     log_manifest(rec, manifest, root)
     episodes = pairs = 0
     for n, ep in itertools.chain([first] if first else [], chosen):
-        pairs += log_episode(rec, n, ep, pairs)
+        pairs += log_episode(rec, n, ep, pairs, preview)
         episodes += 1
     counts.update(episodes=episodes, pairs=pairs)
     rec.flush()
