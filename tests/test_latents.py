@@ -207,6 +207,10 @@ def test_build_stores_a_latent_per_frame_beside_depth(latent_build, vae_path):
     np.testing.assert_allclose(decode_latent(ep.per_frame[LATENT_SUFFIX][5]).astype(np.float32), mean,
                                rtol=FP16_RTOL, atol=1e-4)
     assert validate_dataset(tmp / "cold").ok
+    from uniskill_data.summary import summarize
+
+    n, u = cold.totals.frames, len(unique)
+    assert f"latents   {n} frames: {u} computed, {n - u} cache hits (VAE {cold.latents.model}, fp16 [4, 16, 16])" in summarize(cold, tmp / "cold")
 
 
 def test_warm_rebuild_computes_none_and_batch_size_changes_no_byte(latent_build):

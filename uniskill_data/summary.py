@@ -117,7 +117,7 @@ def summarize(m: Manifest, directory: str | Path) -> str:
         lines.append(f"\ndepth     {d.get('frames', 0)} frames: {d.get('computed', 0)} computed, {d.get('cache_hits', 0)} cache hits")
     if m.report.latents:
         d = m.report.latents
-        lines.append(f"latents   {d.get('frames', 0)} frames: {d.get('computed', 0)} computed, {d.get('cache_hits', 0)} cache hits"
+        lines.append(("" if m.report.depth else "\n") + f"latents   {d.get('frames', 0)} frames: {d.get('computed', 0)} computed, {d.get('cache_hits', 0)} cache hits"
                      + (f" (VAE {m.latents.model}, {m.latents.dtype} {m.latents.shape})" if m.latents else ""))
     if m.report.skipped:
         lines += _skip_lines(m)
