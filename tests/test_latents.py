@@ -376,3 +376,16 @@ def test_inspect_logs_the_decoded_latent_beside_the_frame(latent_build, vae_path
     img = latent_previewer(cold)(blob)
     assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8
     assert np.abs(img.astype(np.float32) - ref).max() <= 0.51
+
+
+def test_build_without_the_vae_weights_fails_with_the_command(video_dir, tmp_path, capsys):
+    import yaml
+
+    from uniskill_data.cli import main
+
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(yaml.safe_dump(pipeline_dict(video_dir["root"], latents={"model": "weights/instruct-pix2pix"})))
+    code = main(["build", str(pipe), "--out", str(tmp_path / "out"), "--workers", "1", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and f"no VAE directory at {tmp_path / 'weights' / 'instruct-pix2pix'}" in err
+    assert "hf download timbrooks/instruct-pix2pix --include 'vae/*'" in err and "Traceback" not in err
