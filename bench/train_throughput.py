@@ -18,7 +18,7 @@ run, on the same built dataset, at the same config (default skills_tiny, random 
 headroom = (a) / (b): above 1 the loader outruns the trainer and (c)'s data wait stays near 0.
 
 Usage: .venv/bin/python bench/train_throughput.py [--steps 10] [--workers 1] [--clips 8]
-           [--config skills_tiny] [--set KEY=VALUE ...] [--no-latents]
+           [--config skills_tiny] [--set KEY=VALUE ...] [--no-latents | --only-latents]
 """
 
 from __future__ import annotations
@@ -98,6 +98,7 @@ def main() -> None:
     ap.add_argument("--config", default="skills_tiny")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--no-latents", action="store_true", help="skip (d)")
+    ap.add_argument("--only-latents", action="store_true", help="run (d) only")
     args = ap.parse_args()
 
     import torch
@@ -112,6 +113,11 @@ def main() -> None:
     cfg = load_config(read_yaml(args.config), sets)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if args.only_latents:
+            s, f = latents_ratio(tmp, args, sets)
+            print(f"(d) latents   {s:8.2f} steps/s with stored latents, {f:.2f} steps/s encoding on the fly: "
+                  f"ratio {s / f:.2f}x")
+            return
         ds = build(tmp, args.clips, cfg.data.image_size)
         bs = cfg.data.batch_size
         print(f"config {args.config} {' '.join(args.overrides)}: image {cfg.data.image_size}, batch {bs}, "
