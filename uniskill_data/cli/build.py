@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="override a pipeline key, e.g. --set pairs.per_episode=4 --set sources.0.path=/data "
                    "(relative paths resolve against the current directory)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing build in --out (deletes only files uniskill-data wrote)")
-    p.add_argument("--cache", default=None, help="depth cache directory (default: $UNISKILL_CACHE/depth, else ~/.cache/uniskill-data/depth)")
+    p.add_argument("--cache", default=None, help="cache directory of depth maps and VAE latents (default: $UNISKILL_CACHE/depth, else ~/.cache/uniskill-data/depth)")
     p.add_argument("--engine", default="embedded", choices=["embedded"], help="execution engine")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--allow-empty-sources", action="store_true",
