@@ -84,9 +84,10 @@ def latents_ratio(tmp: Path, args, sets: list[str]) -> tuple[float, float]:
 
     step(stored), step(fly)  # warm-up
     t_stored, t_fly = [], []
-    for _ in range(args.steps):
+    for i in range(args.steps):
         t_stored.append(step(stored))
         t_fly.append(step(fly))
+        print(f"    step {i + 1}: {t_stored[-1]:.3f} s with stored latents, {t_fly[-1]:.3f} s on the fly", flush=True)
     return 1 / statistics.median(t_stored), 1 / statistics.median(t_fly)
 
 
