@@ -235,8 +235,15 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
                 log.warning("skipping %s [%s]: %s", entry.path, entry.episode, entry.reason)
                 outcomes.append((res.unit, res.source_index, entry))
                 continue
+            sample = res.sample
+            dup = dedup.check(sample.meta["source"], sample.meta["episode_id"], (sample.meta.get("filters") or {}).get("phash"), res.unit)
+            if dup is not None:  # in build order, so the first copy is kept at any worker count; before depth, so
+                # a duplicate's frames get no depth computed
+                outcomes.append((res.unit, res.source_index, SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)))
+                release(sample)  # its spooled frames are never written
+                continue
             outcomes.append((res.unit, res.source_index, None))
-            yield res.sample
+            yield sample
 
     def settle_skips() -> None:
         while outcomes and outcomes[0][2] is not None:
@@ -252,7 +259,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             "stats": stats.to_json(),
             "skipped": [(u, e.model_dump(mode="json")) for u, e in skipped],
             "depth": dict(depth_counts),
-            "dedup": dedup.state(),
+            "dedup": dedup.state(before=next_unit),
         }
 
     show = sys.stderr.isatty() if progress is None else progress
@@ -263,12 +270,6 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         for sample in stream:
             settle_skips()
             unit, source_index, _ = outcomes.popleft()
-            dup = dedup.check(sample.meta["source"], sample.meta["episode_id"], (sample.meta.get("filters") or {}).get("phash"))
-            if dup is not None:  # in build order, so the first copy is kept at any worker count
-                skipped.append((unit, SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)))
-                stats.add_skip(source_index)
-                release(sample)  # its spooled frames are never written
-                continue
             writer.write(sample)
             release(sample)
             stats.add_episode(source_index, sample)

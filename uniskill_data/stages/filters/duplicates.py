@@ -43,34 +43,36 @@ class DuplicateIndex:
 
     def __init__(self, cfg: DuplicatesFilter | None, state: list | None = None):
         self.cfg = cfg
-        self.seen: list[tuple[str, str, list[str]]] = []  # (source, id, hashes), in build order
+        self.seen: list[tuple[str, str, list[str], int]] = []  # (source, id, hashes, unit), in build order
         self._bands: dict[tuple[int, int, str], list[int]] = {}
-        for src, eid, hashes in state or []:
-            self._add(src, eid, hashes)
+        for entry in state or []:
+            self._add(*entry[:3], unit=int(entry[3]) if len(entry) > 3 else -1)
 
     def _keys(self, hashes: list[str]) -> list[tuple[int, int, str]]:
         # Candidates share one 16-bit band of one sampled frame's hash (locality-sensitive
         # hashing), so a build of 200k clips is not compared pair by pair.
         return [(i, b, h[4 * b : 4 * b + 4]) for i, h in enumerate(hashes) for b in range(4)]
 
-    def _add(self, source: str, episode_id: str, hashes: list[str]) -> None:
+    def _add(self, source: str, episode_id: str, hashes: list[str], unit: int = -1) -> None:
         n = len(self.seen)
-        self.seen.append((source, episode_id, list(hashes)))
+        self.seen.append((source, episode_id, list(hashes), unit))
         for key in self._keys(hashes):
             self._bands.setdefault(key, []).append(n)
 
-    def check(self, source: str, episode_id: str, hashes: list[str] | None) -> str | None:
-        """None to keep the episode (and remember it), or the reason it is a duplicate."""
+    def check(self, source: str, episode_id: str, hashes: list[str] | None, unit: int = -1) -> str | None:
+        """None to keep the episode (and remember it as the ``unit``-th), or the reason it is a duplicate."""
         if self.cfg is None or not hashes:
             return None
         candidates = sorted({n for key in self._keys(hashes) for n in self._bands.get(key, ())})
         for n in candidates:  # the first kept episode in build order that it duplicates
-            src, eid, other = self.seen[n]
+            src, eid, other, _ = self.seen[n]
             d = distance(hashes, other)
             if d <= self.cfg.max_distance:
                 return f"filtered (duplicates): near-duplicate of {src}/{eid} (mean hash distance {d:.1f} bits)"
-        self._add(source, episode_id, hashes)
+        self._add(source, episode_id, hashes, unit)
         return None
 
-    def state(self) -> list:
-        return [[s, e, h] for s, e, h in self.seen]
+    def state(self, before: int | None = None) -> list:
+        """The kept episodes of units < ``before`` (for the journal): the check runs ahead of the
+        writer (before depth), so episodes still in flight must not be in a line a resume reads."""
+        return [[s, e, h, u] for s, e, h, u in self.seen if before is None or u < before]
