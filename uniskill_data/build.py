@@ -39,6 +39,7 @@ from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
 from uniskill_data.stats import BuildStats
 from uniskill_data.curation.counts import filter_report, split_holdout
+from uniskill_data.curation.segments import split_sample
 from uniskill_data.stages.filters.duplicates import DuplicateIndex
 
 log = logging.getLogger(__name__)
@@ -225,7 +226,9 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     # Every unit's outcome in unit order: (unit, source, skip entry or None for a sample). The
     # depth stage reads ahead, so outcomes are settled only as the writer reaches them; that
     # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
-    outcomes: deque[tuple[int, int, SkipEntry | None]] = deque()
+    # (For a sample, the third item says whether it is its unit's last: a shard closes, and the
+    # journal moves on, only between units.)
+    outcomes: deque[tuple[int, int, SkipEntry | bool]] = deque()
 
     def samples() -> Iterator:
         for res in eng.map(cfg.resolved(), ((i, refs[i]) for i in range(start, len(refs)))):
@@ -242,11 +245,17 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
                 outcomes.append((res.unit, res.source_index, SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)))
                 release(sample)  # its spooled frames are never written
                 continue
-            outcomes.append((res.unit, res.source_index, None))
-            yield sample
+            parts = split_sample(sample)  # itself, or its shots (scene_cut.split_episodes)
+            for part in (p for p in parts if isinstance(p, dict)):  # shots with no pair, settled first
+                entry = SkipEntry(source=sample.meta["source"], path=sample.meta["path"], **part)
+                outcomes.append((res.unit, res.source_index, entry))
+            kept = [p for p in parts if not isinstance(p, dict)]
+            for i, part in enumerate(kept):
+                outcomes.append((res.unit, res.source_index, i == len(kept) - 1))
+                yield part
 
     def settle_skips() -> None:
-        while outcomes and outcomes[0][2] is not None:
+        while outcomes and isinstance(outcomes[0][2], SkipEntry):
             unit, source_index, entry = outcomes.popleft()
             skipped.append((unit, entry))
             stats.add_skip(source_index)
@@ -269,13 +278,13 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     try:
         for sample in stream:
             settle_skips()
-            unit, source_index, _ = outcomes.popleft()
+            unit, source_index, unit_done = outcomes.popleft()
             writer.write(sample)
             release(sample)
             stats.add_episode(source_index, sample)
             for k in depth_counts:
                 depth_counts[k] += sample.counters.get(f"depth_{k}", 0)
-            if writer.shard_is_full:  # close right after the episode that filled it
+            if writer.shard_is_full and unit_done:  # close after the episode (all its shots) that filled it
                 shards.append(writer.close_shard())
                 journal.append(journal_line(shards[-1], unit + 1))
                 last_journaled = unit + 1

@@ -52,10 +52,13 @@ class SceneCutFilter(_Strict):
     between consecutive frames by colour-histogram distance or a grey-level jump."""
 
     max_hist_distance: float = Field(
-        default=0.35, gt=0, le=1, description="Colour histogram distance (0-1) between consecutive frames above this: a cut."
+        default=0.2, gt=0, le=1, description="Colour histogram distance (0-1) between consecutive frames above this: a cut."
     )
     max_jump: float = Field(
-        default=40.0, gt=0, description="Mean absolute grey difference between consecutive frames above this: a jump."
+        default=12.0, gt=0, description="Mean absolute grey difference between consecutive frames above this: a jump."
+    )
+    split_episodes: bool = Field(
+        default=False, description="Split an episode at its cuts into one episode per shot (ids `<id>#seg<N>`)."
     )
 
 

@@ -18,6 +18,7 @@ from uniskill_data.stages.filters.exposure import bad_exposure
 from uniskill_data.stages.filters.frozen import frozen_frames
 from uniskill_data.stages.filters.mask import PairMask
 from uniskill_data.stages.filters.scene_cut import find_cuts, segments
+from uniskill_data.stages.filters.split import plan_segments
 from uniskill_data.stages.pairs import PairSampler, candidate_pairs
 
 _REJECTS_PER_REASON = 3  # examples kept per reason and episode with write_rejects
@@ -81,8 +82,12 @@ def filter_sample(sample: EpisodeSample, filters: FiltersConfig, pairs: PairsCon
             f"filtered ({worst}): every one of its {len(t)} candidate pairs is rejected ({detail})", episode=meta["episode_id"]
         )
 
-    new_pairs = PairSampler(pairs).sample(ts, source=meta["source"], episode_id=meta["episode_id"], ok=mask)
-    meta["pairs"] = new_pairs.tolist()
+    split = filters.scene_cut is not None and filters.scene_cut.split_episodes and len(cuts) > 0
+    if split:  # each shot becomes an episode with its own pairs (split.py; cut apart by the build)
+        plan = plan_segments(meta, cuts, mask, pairs)
+        meta["pairs"] = []
+    else:
+        meta["pairs"] = PairSampler(pairs).sample(ts, source=meta["source"], episode_id=meta["episode_id"], ok=mask).tolist()
     info = {
         "bad": np.flatnonzero(mask.bad).tolist(),
         "cuts": [int(c) for c in cuts],
@@ -99,6 +104,8 @@ def filter_sample(sample: EpisodeSample, filters: FiltersConfig, pairs: PairsCon
             rows = np.flatnonzero(why == r)
             rej[r] = [[int(t[i]), int(j[i])] for i in _examples(rows)]
         info["rejects"] = rej
+    if split:
+        info["segments"] = plan
     meta["filters"] = info
     if motion is not None:
         sample.arrays["thumbs"] = motion
