@@ -33,13 +33,16 @@ from uniskill_data.build_task import make_sources
 from uniskill_data.config import PipelineConfig
 from uniskill_data.errors import BuildError, ShardError
 from uniskill_data.shards.layout import JOURNAL, MANIFEST
-from uniskill_data.shards.manifest import FilterCounts, Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
+from uniskill_data.shards.manifest import FilterCounts, Manifest, load_manifest, RejectEntry, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
 from uniskill_data.shards.spool import release
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
 from uniskill_data.stats import BuildStats
 from uniskill_data.curation.counts import filter_report, split_holdout
+from uniskill_data.curation.rejects import RejectStore, discard as discard_rejects
 from uniskill_data.curation.segments import split_sample
+from uniskill_data.build_task import episode_key
+from uniskill_data.stages.filters.rejects import duplicate_thumbnail
 from uniskill_data.stages.filters.duplicates import DuplicateIndex
 
 log = logging.getLogger(__name__)
@@ -120,6 +123,7 @@ def _prepare_out(out: Path, phash: str, overwrite: bool, journal: _Journal, reco
     manifest) unless work remains, and deletes only files a build of ours wrote."""
     if overwrite:
         discard_our_build(out)
+        discard_rejects(out)
     lines = journal.load()
     complete = (out / MANIFEST).exists()
     if (complete and not lines) or (lines and lines[0].get("pipeline_hash") != phash):
@@ -194,6 +198,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     skipped: list[tuple[int, SkipEntry]] = []  # (unit, entry), in unit order
     depth_counts = {"frames": 0, "computed": 0, "cache_hits": 0}
     dedup = DuplicateIndex(cfg.filters.duplicates if cfg.filters else None)
+    rejects = RejectStore(out, bool(cfg.filters and cfg.filters.write_rejects))
     start, shards = 0, []
     if resumed:
         last = resumed[-1]
@@ -202,6 +207,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         skipped = [(u, SkipEntry.model_validate(e)) for u, e in last["skipped"]]
         depth_counts = dict(last.get("depth") or depth_counts)
         dedup = DuplicateIndex(dedup.cfg, last.get("dedup"))
+        rejects = RejectStore(out, rejects.enabled, last.get("rejects"))
         shards = [ShardInfo(**line["shard"]) for line in resumed if line.get("shard")]
         if start == len(refs) and (out / MANIFEST).exists():
             try:
@@ -228,7 +234,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
     # (For a sample, the third item says whether it is its unit's last: a shard closes, and the
     # journal moves on, only between units.)
-    outcomes: deque[tuple[int, int, SkipEntry | bool]] = deque()
+    outcomes: deque[tuple[int, int, SkipEntry | bool, list | None]] = deque()  # ..., reject thumbnails
 
     def samples() -> Iterator:
         for res in eng.map(cfg.resolved(), ((i, refs[i]) for i in range(start, len(refs)))):
@@ -236,27 +242,30 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             if res.skip is not None:
                 entry = SkipEntry.model_validate(res.skip)
                 log.warning("skipping %s [%s]: %s", entry.path, entry.episode, entry.reason)
-                outcomes.append((res.unit, res.source_index, entry))
+                outcomes.append((res.unit, res.source_index, entry, (res.aside or {}).get("rejects")))
                 continue
             sample = res.sample
             dup = dedup.check(sample.meta["source"], sample.meta["episode_id"], (sample.meta.get("filters") or {}).get("phash"), res.unit)
             if dup is not None:  # in build order, so the first copy is kept at any worker count; before depth, so
                 # a duplicate's frames get no depth computed
-                outcomes.append((res.unit, res.source_index, SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)))
+                entry = SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)
+                thumbs = duplicate_thumbnail(sample) if rejects.enabled else None
+                outcomes.append((res.unit, res.source_index, entry, thumbs))
                 release(sample)  # its spooled frames are never written
                 continue
             parts = split_sample(sample)  # itself, or its shots (scene_cut.split_episodes)
             for part in (p for p in parts if isinstance(p, dict)):  # shots with no pair, settled first
                 entry = SkipEntry(source=sample.meta["source"], path=sample.meta["path"], **part)
-                outcomes.append((res.unit, res.source_index, entry))
+                outcomes.append((res.unit, res.source_index, entry, None))
             kept = [p for p in parts if not isinstance(p, dict)]
             for i, part in enumerate(kept):
-                outcomes.append((res.unit, res.source_index, i == len(kept) - 1))
+                outcomes.append((res.unit, res.source_index, i == len(kept) - 1, None))
                 yield part
 
     def settle_skips() -> None:
         while outcomes and isinstance(outcomes[0][2], SkipEntry):
-            unit, source_index, entry = outcomes.popleft()
+            unit, source_index, entry, thumbs = outcomes.popleft()
+            rejects.add(entry.source, episode_key(unit), entry.episode or entry.path, thumbs)
             skipped.append((unit, entry))
             stats.add_skip(source_index)
 
@@ -269,6 +278,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             "skipped": [(u, e.model_dump(mode="json")) for u, e in skipped],
             "depth": dict(depth_counts),
             "dedup": dedup.state(before=next_unit),
+            "rejects": rejects.state(),
         }
 
     show = sys.stderr.isatty() if progress is None else progress
@@ -278,9 +288,10 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     try:
         for sample in stream:
             settle_skips()
-            unit, source_index, unit_done = outcomes.popleft()
+            unit, source_index, unit_done, _ = outcomes.popleft()
             writer.write(sample)
             release(sample)
+            rejects.add(sample.meta["source"], sample.key, sample.meta["episode_id"], sample.aside.get("rejects"))
             stats.add_episode(source_index, sample)
             for k in depth_counts:
                 depth_counts[k] += sample.counters.get(f"depth_{k}", 0)
@@ -315,6 +326,9 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     report = Report(inputs=len(refs) + len(listing_skips), skipped=real_skips, holdout=held_out)
     if cfg.filters is not None:
         report.filters = {k: FilterCounts(**v) for k, v in filter_report(stats.sources, all_skips).items()}
+    index = rejects.finish()
+    if index is not None:
+        report.rejects = {s: {r: [RejectEntry(**e) for e in es] for r, es in by.items()} for s, by in index.items()}
     if cfg.depth is not None:
         # Counted per written episode (and journaled), so a resumed build reports all its frames.
         report.depth = depth_counts

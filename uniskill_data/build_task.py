@@ -25,6 +25,7 @@ class UnitResult:
     source_index: int
     sample: EpisodeSample | None = None
     skip: dict | None = None  # SkipEntry fields
+    aside: dict | None = None  # a skipped episode's report material (filters.write_rejects)
 
 
 def make_sources(cfg: PipelineConfig) -> list[Source]:
@@ -55,6 +56,7 @@ class EpisodeTask:
         source = self.sources[ref.source_index]
         key = episode_key(unit)
         sink = SpoolWriter(self.spool_dir / f"{key}.frames") if self.spool_dir is not None else None
+        aside = None
         try:
             episode = source.open_episode(ref)
             if sink is None:
@@ -64,12 +66,13 @@ class EpisodeTask:
                 sample.frames = sink.finish()
             return UnitResult(unit, ref.source_index, sample=sample)
         except SourceError as exc:
-            reason = exc.reason
+            reason, aside = exc.reason, getattr(exc, "aside", None)
         except Exception as exc:  # a decoder or library failure on one bad input must not stop the build
             log.debug("unexpected error on %s", ref, exc_info=True)
             reason = f"{type(exc).__name__}: {exc}"
         if sink is not None:
             sink.discard()
         return UnitResult(
-            unit, ref.source_index, skip={"source": source.label, "path": ref.path, "episode": ref.key, "reason": reason}
+            unit, ref.source_index, skip={"source": source.label, "path": ref.path, "episode": ref.key, "reason": reason},
+            aside=aside,
         )

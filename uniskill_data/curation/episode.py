@@ -51,7 +51,9 @@ class CuratedEncoder:
             try:
                 sample = filter_sample(sample, f, self.encode.pairs, self.encode.frames.size)
             except SourceError as exc:
-                raise SourceError(exc.reason, **where) from None
+                named = SourceError(exc.reason, **where)
+                named.aside = getattr(exc, "aside", None)  # reject thumbnails of a wholly rejected episode
+                raise named from None
         if self.splits is not None:
             try:
                 group = group_key(episode.id, sample.meta.get("extra") or {}, self.splits)

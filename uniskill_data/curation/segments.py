@@ -37,6 +37,7 @@ def split_sample(sample: EpisodeSample) -> list[EpisodeSample | dict]:
     meta = sample.meta
     n = sample.num_frames
     last_kept = max(i for i, e in enumerate(plan) if "pairs" in e)
+    first_kept = min(i for i, e in enumerate(plan) if "pairs" in e)
     out: list[EpisodeSample | dict] = []
     for i, seg in enumerate(plan):
         if "pairs" not in seg:
@@ -51,12 +52,12 @@ def split_sample(sample: EpisodeSample) -> list[EpisodeSample | dict]:
             segment={"of": meta["episode_id"], "index": seg["index"], "frames": [a, b]},
         )
         mf = {"bad": [x - a for x in f["bad"] if a <= x < b], "cuts": [], "static": f.get("static")}
-        if i == 0:  # the episode's own facts, once
+        if i == first_kept:  # the episode's own facts, once
             mf.update({k: f[k] for k in ("counts", "phash", "rejects") if k in f})
         m["filters"] = mf
         arrays = {k: (v[a:b] if len(v) == n else v) for k, v in sample.arrays.items()}
         out.append(EpisodeSample(
             key=f"{sample.key}s{seg['index']:03d}", meta=m, frames=_frames(sample.frames, a, b, i == last_kept),
-            frame_ext=sample.frame_ext, arrays=arrays,
+            frame_ext=sample.frame_ext, arrays=arrays, aside=sample.aside if i == first_kept else {},
         ))
     return out

@@ -91,12 +91,21 @@ class FilterCounts(_Model):
     kept_pairs: int = Field(default=0, description="Candidate pairs no filter rejects.")
 
 
+class RejectEntry(_Model):
+    file: str = Field(description="A JPEG under rejects/, relative to the dataset directory.")
+    episode: str
+    frames: list[int] = Field(description="The rejected frame [i], or pair [t, t+k] (stored-frame indices).")
+
+
 class Report(_Model):
     inputs: int = Field(description="Episodes listed by the sources (built + skipped + held out).")
     skipped: list[SkipEntry] = Field(default_factory=list)
     depth: dict[str, int] | None = Field(default=None, description="{frames, computed, cache_hits}")
     filters: dict[str, FilterCounts] | None = Field(default=None, description="Per source, when `filters:` is set.")
     holdout: list[SkipEntry] = Field(default_factory=list, description="Held-out episodes (prompts), in no split.")
+    rejects: dict[str, dict[str, list[RejectEntry]]] | None = Field(
+        default=None, description="With filters.write_rejects: per source and reason, the thumbnails in rejects/."
+    )
 
 
 class ToolInfo(_Model):

@@ -29,6 +29,8 @@ class EpisodeSample:
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     # Stage counters for the build report (e.g. depth_computed); never written to the shard.
     counters: dict[str, int] = field(default_factory=dict)
+    # Build-report material (``filters.write_rejects`` thumbnails); never written to the shard.
+    aside: dict[str, Any] = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:

@@ -18,6 +18,7 @@ from uniskill_data.stages.filters.exposure import bad_exposure
 from uniskill_data.stages.filters.frozen import frozen_frames
 from uniskill_data.stages.filters.mask import PairMask
 from uniskill_data.stages.filters.scene_cut import find_cuts, segments
+from uniskill_data.stages.filters.rejects import reject_thumbnails
 from uniskill_data.stages.filters.split import plan_segments
 from uniskill_data.stages.pairs import PairSampler, candidate_pairs
 
@@ -39,6 +40,17 @@ def _examples(idx: np.ndarray) -> list[int]:
         return [int(i) for i in idx]
     pick = np.linspace(0, len(idx) - 1, _REJECTS_PER_REASON).round().astype(int)
     return [int(idx[i]) for i in pick]
+
+
+def _pick_rejects(frame_reason, frame_counts, pair_counts, why, t, j) -> dict[str, list]:
+    """{reason: frame indices (frame-level) or [t, j] pairs}, a few evenly spread per reason."""
+    rej: dict[str, list] = {}
+    for r in sorted(frame_counts):
+        rej[r] = _examples(np.flatnonzero(frame_reason == r))
+    for r in sorted(set(pair_counts) - set(frame_counts)):
+        rows = np.flatnonzero(why == r)
+        rej[r] = [[int(t[i]), int(j[i])] for i in _examples(rows)]
+    return rej
 
 
 def filter_sample(sample: EpisodeSample, filters: FiltersConfig, pairs: PairsConfig, frame_size: int) -> EpisodeSample:
@@ -75,12 +87,18 @@ def filter_sample(sample: EpisodeSample, filters: FiltersConfig, pairs: PairsCon
     pair_counts = {str(r): int(c) for r, c in zip(*np.unique(why[why != ""].astype(str), return_counts=True))}
     frame_counts = {str(r): int(c) for r, c in zip(*np.unique(frame_reason[frame_reason != ""].astype(str), return_counts=True))}
     kept = int(len(t) - sum(pair_counts.values()))
+    rejects = None
+    if filters.write_rejects:
+        rejects = _pick_rejects(frame_reason, frame_counts, pair_counts, why, t, j)
     if len(t) and kept == 0:
         worst = max(pair_counts, key=lambda r: (pair_counts[r], r))
         detail = ", ".join(f"{r} {c}" for r, c in sorted(pair_counts.items()))
-        raise SourceError(
+        exc = SourceError(
             f"filtered ({worst}): every one of its {len(t)} candidate pairs is rejected ({detail})", episode=meta["episode_id"]
         )
+        if rejects is not None:  # a wholly rejected episode is the reject most worth seeing
+            exc.aside = {"rejects": reject_thumbnails(sample.frames, rejects, frame_size)}
+        raise exc
 
     split = filters.scene_cut is not None and filters.scene_cut.split_episodes and len(cuts) > 0
     if split:  # each shot becomes an episode with its own pairs (split.py; cut apart by the build)
@@ -96,14 +114,9 @@ def filter_sample(sample: EpisodeSample, filters: FiltersConfig, pairs: PairsCon
     }
     if filters.duplicates is not None:
         info["phash"] = episode_hashes(grey, filters.duplicates)
-    if filters.write_rejects:
-        rej: dict[str, list] = {}
-        for r in sorted(frame_counts):
-            rej[r] = _examples(np.flatnonzero(frame_reason == r))
-        for r in sorted(set(pair_counts) - set(frame_counts)):
-            rows = np.flatnonzero(why == r)
-            rej[r] = [[int(t[i]), int(j[i])] for i in _examples(rows)]
-        info["rejects"] = rej
+    if rejects is not None:
+        info["rejects"] = rejects
+        sample.aside["rejects"] = reject_thumbnails(sample.frames, rejects, frame_size)
     if split:
         info["segments"] = plan
     meta["filters"] = info

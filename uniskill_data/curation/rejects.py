@@ -1,0 +1,66 @@
+"""``filters.write_rejects``: the build's ``rejects/`` folder, beside the shards, never in them.
+
+The workers make a few thumbnails per reason and episode (``stages.filters.rejects``); the
+build's main process keeps the first ``PER_REASON`` of each (source, reason) in build order, so
+the folder is the same at any worker count, and journals the index so that a resume continues
+it. Files: ``rejects/<source>/<reason>/<episode key>-<frame>[-<frame>].jpg``; the index (also
+``report.rejects`` in the manifest) lists each with its episode id and frames."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+REJECTS = "rejects"
+INDEX = f"{REJECTS}/index.json"
+PER_REASON = 8  # thumbnails kept per source and reason
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", name) or "_"
+
+
+class RejectStore:
+    def __init__(self, out: Path, enabled: bool, state: dict | None = None):
+        self.out, self.enabled = Path(out), enabled
+        self.index: dict[str, dict[str, list[dict]]] = json.loads(json.dumps(state)) if state else {}
+
+    def add(self, source: str, key: str, episode: str, thumbs: list[dict] | None) -> None:
+        """Record an episode's thumbnails (kept or skipped), in build order."""
+        if not self.enabled or not thumbs:
+            return
+        for th in thumbs:
+            entries = self.index.setdefault(source, {}).setdefault(th["reason"], [])
+            if len(entries) >= PER_REASON:
+                continue
+            rel = f"{REJECTS}/{_safe(source)}/{_safe(th['reason'])}/{key}-{'-'.join(map(str, th['frames']))}.jpg"
+            path = self.out / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(th["jpg"])
+            entries.append({"file": rel, "episode": episode, "frames": list(th["frames"])})
+
+    def state(self) -> dict:
+        return self.index
+
+    def finish(self) -> dict | None:
+        """Write the index; drop files a killed run wrote past its journal. None when disabled."""
+        if not self.enabled:
+            return None
+        listed = {e["file"] for by in self.index.values() for es in by.values() for e in es}
+        root = self.out / REJECTS
+        if root.is_dir():
+            for p in sorted(root.rglob("*.jpg")):
+                if p.relative_to(self.out).as_posix() not in listed:
+                    p.unlink()
+        root.mkdir(exist_ok=True)
+        (self.out / INDEX).write_text(json.dumps(self.index, indent=1, sort_keys=True) + "\n")
+        return self.index
+
+
+def discard(out: Path) -> None:
+    """Remove a previous build's rejects (only a folder with our index in it)."""
+    import shutil
+
+    if (Path(out) / INDEX).exists():
+        shutil.rmtree(Path(out) / REJECTS)
