@@ -132,12 +132,15 @@ def _filters(m) -> str:
         return '<p class="note">Built without filters.</p>'
     rows, frames, pairs, episodes = [], {}, {}, {}
     for name, c in m.report.filters.items():
-        kept = c.kept_pairs / c.candidate_pairs if c.candidate_pairs else float("nan")
         for level, counts in (("frames", c.frames), ("pairs", c.pairs), ("episodes", c.episodes)):
             for reason, n in sorted(counts.items()):
                 rows.append([name, level, reason, n])
-        rows.append([name, "pairs", "(kept of candidates)", f"{c.kept_pairs:,} of {c.candidate_pairs:,} ({kept:.1%})"])
-        frames[name], pairs[name], episodes[name] = c.frames, c.pairs, c.episodes
+        if c.candidate_pairs:  # 0 when every episode of the source was skipped
+            share = c.kept_pairs / c.candidate_pairs
+            rows.append([name, "pairs", "(kept of candidates)", f"{c.kept_pairs:,} of {c.candidate_pairs:,} ({share:.1%})"])
+        for what, counts in ((frames, c.frames), (pairs, c.pairs), (episodes, c.episodes)):
+            if counts:  # a bar per source that has one
+                what[name] = counts
     out = [_table(["source", "level", "reason", "count"], rows, numeric_from=3)]
     for what, counts in (("pairs", pairs), ("episodes", episodes), ("frames", frames)):
         if any(counts.values()):
