@@ -29,10 +29,10 @@ def clip(tmp_path_factory):
     return root / "clips"
 
 
-def pipeline(folder, split=True):
+def pipeline(folder, split=True, **extra):
     return load_pipeline(data={
         "sources": [{"kind": "video_folder", "path": str(folder), "embodiment": "human", "name": "cut"}],
-        "filters": {"scene_cut": {"split_episodes": split}}, "frames": {"size": 64}, "pairs": {"per_episode": 12},
+        "filters": {"scene_cut": {"split_episodes": split}}, "frames": {"size": 64}, "pairs": {"per_episode": 12}, **extra,
     })
 
 
@@ -86,3 +86,30 @@ def test_split_build_is_byte_identical_at_two_workers(clip, built, tmp_path):
     run_build(pipeline(clip), tmp_path / "two", workers=2, progress=False)
     for rel in ["manifest.json"] + [p.relative_to(built).as_posix() for p in sorted((built / "shards").glob("*.tar"))]:
         assert (built / rel).read_bytes() == (tmp_path / "two" / rel).read_bytes(), rel
+
+
+@pytest.mark.timeout(240)
+def test_a_shard_closes_only_between_episodes_so_a_resume_loses_no_shot(clip, tmp_path):
+    import json
+    import shutil
+
+    folder = tmp_path / "two"
+    folder.mkdir()
+    for name in ("a.mp4", "b.mp4"):
+        shutil.copy(clip / "tissue.mp4", folder / name)
+    cfg = pipeline(folder, shards={"max_bytes": 1024})  # far less than one shot
+    full = run_build(cfg, tmp_path / "full", workers=1, progress=False)
+    # Every shard is full after its first shot, yet closes only after the episode's last one.
+    assert [s.episodes for s in full.shards] == [2, 2]
+    # Resume after the first journaled shard, as after a kill: the same bytes as the full build.
+    part = tmp_path / "part"
+    shutil.copytree(tmp_path / "full", part)
+    journal = part / ".build" / "journal.jsonl"
+    first = journal.read_text().splitlines()[0]
+    assert json.loads(first)["next_unit"] == 1
+    journal.write_text(first + "\n")
+    (part / "manifest.json").unlink()
+    (part / "shards" / "shard-000001.tar").unlink()
+    run_build(cfg, part, workers=1, progress=False)
+    for rel in ["manifest.json", "shards/shard-000000.tar", "shards/shard-000001.tar"]:
+        assert (part / rel).read_bytes() == (tmp_path / "full" / rel).read_bytes(), rel

@@ -18,12 +18,17 @@ def add_episode_counts(extra: dict, meta: dict) -> None:
     counts = (meta.get("filters") or {}).get("counts")
     if not counts:
         return
-    total = extra.setdefault("filters", {"frames": {}, "pairs": {}, "candidate_pairs": 0, "kept_pairs": 0})
+    old = extra.get("filters") or {"candidate_pairs": 0, "frames": {}, "kept_pairs": 0, "pairs": {}}
+    # Every key in sorted order, as the journal (sort_keys) gives them back on a resume: a resumed
+    # build's manifest must be byte-identical to an uninterrupted one's.
+    total = {"candidate_pairs": int(old["candidate_pairs"]) + int(counts["candidate_pairs"])}
     for level in ("frames", "pairs"):
+        merged = dict(old[level])
         for reason, n in counts[level].items():
-            total[level][reason] = total[level].get(reason, 0) + int(n)
-    total["candidate_pairs"] += int(counts["candidate_pairs"])
-    total["kept_pairs"] += int(counts["kept_pairs"])
+            merged[reason] = merged.get(reason, 0) + int(n)
+        total[level] = dict(sorted(merged.items()))
+    total["kept_pairs"] = int(old["kept_pairs"]) + int(counts["kept_pairs"])
+    extra["filters"] = {k: total[k] for k in sorted(total)}
 
 
 def filter_reason(skip_reason: str) -> str | None:
