@@ -38,6 +38,14 @@ def test_a_duplicate_gets_no_depth(tmp_path):
     with DepthCache(tmp_path / "cache") as cache:
         assert cache.info().entries == len(unique)
     assert m.report.depth["computed"] == len(unique) and m.report.depth["frames"] == m.totals.frames
+    # The report's depth table: each source's range, and the build's depth counts.
+    from uniskill_data.report import write_report
+    from uniskill_data.report.page import _fmt
+
+    page = write_report(tmp_path / "ds", tmp_path / "r.html").read_text()
+    d = m.sources[0].extra["depth"]
+    assert f'<td>moving</td><td class="n">{_fmt(float(d["raw_min"]))}</td><td class="n">{_fmt(float(d["raw_max"]))}</td>' in page
+    assert f"frames {m.totals.frames:,}, computed {len(unique):,}" in page
 
 
 def test_the_journaled_duplicate_index_holds_only_written_units():
