@@ -55,7 +55,7 @@ class SceneCutFilter(_Strict):
         default=0.2, gt=0, le=1, description="Colour histogram distance (0-1) between consecutive frames above this: a cut."
     )
     max_jump: float = Field(
-        default=12.0, gt=0, description="Mean absolute grey difference between consecutive frames above this: a jump."
+        default=40.0, gt=0, description="Mean absolute grey difference between consecutive frames above this: a jump."
     )
     split_episodes: bool = Field(
         default=False, description="Split an episode at its cuts into one episode per shot (ids `<id>#seg<N>`)."
