@@ -229,12 +229,12 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     eng = _engine(engine, workers, spool)
     writer = ShardWriter(out, cfg.shards.max_bytes, first_index=len(shards))
     depth = _depth_stage(cfg, depth_cache, spool)
-    # Every unit's outcome in unit order: (unit, source, skip entry or None for a sample). The
-    # depth stage reads ahead, so outcomes are settled only as the writer reaches them; that
-    # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
-    # (For a sample, the third item says whether it is its unit's last: a shard closes, and the
-    # journal moves on, only between units.)
-    outcomes: deque[tuple[int, int, SkipEntry | bool, list | None]] = deque()  # ..., reject thumbnails
+    # Every unit's outcomes in unit order: (unit, source, skip entry, or for a sample whether it
+    # is its unit's last (a split episode yields several), a skip's reject thumbnails). The depth
+    # stage reads ahead, so outcomes are settled only as the writer reaches them; that keeps the
+    # journal's counts consistent with its `next_unit` whatever is in flight, and a shard closes
+    # (and the journal moves on) only between units.
+    outcomes: deque[tuple[int, int, SkipEntry | bool, list | None]] = deque()
 
     def samples() -> Iterator:
         for res in eng.map(cfg.resolved(), ((i, refs[i]) for i in range(start, len(refs)))):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 REJECTS = "rejects"
@@ -60,7 +61,5 @@ class RejectStore:
 
 def discard(out: Path) -> None:
     """Remove a previous build's rejects (only a folder with our index in it)."""
-    import shutil
-
     if (Path(out) / INDEX).exists():
         shutil.rmtree(Path(out) / REJECTS)
