@@ -68,3 +68,16 @@ def test_rejects_are_the_same_at_two_workers(clips, built, tmp_path):  # noqa: F
     for rel in a:
         if (one / rel).is_file():
             assert (one / rel).read_bytes() == (tmp_path / "two" / rel).read_bytes(), rel
+
+
+def test_overwrite_removes_our_rejects_and_nothing_else(clips, tmp_path):  # noqa: F811
+    cfg = pipeline(clips, filters={"scene_cut": {}, "write_rejects": True})
+    out = tmp_path / "ds"
+    run_build(cfg, out, workers=1, progress=False)
+    theirs = out / "rejects" / "cut" / "scene_cut" / "holiday.jpg"
+    theirs.write_bytes(b"not ours")
+    m = run_build(pipeline(clips, filters={"static": {}}), out, workers=1, progress=False, overwrite=True)
+    assert m.report.rejects is None
+    assert [p.relative_to(out).as_posix() for p in (out / "rejects").rglob("*") if p.is_file()] == [
+        "rejects/cut/scene_cut/holiday.jpg"
+    ]

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 from pathlib import Path
 
 REJECTS = "rejects"
 INDEX = f"{REJECTS}/index.json"
 PER_REASON = 8  # thumbnails kept per source and reason
+_OURS = re.compile(r"e\d{8}(s\d{3})?-\d+(-\d+)?\.jpg")  # <episode key>-<t>[-<j>].jpg
 
 
 def _safe(name: str) -> str:
@@ -51,8 +51,9 @@ class RejectStore:
         listed = {e["file"] for by in self.index.values() for es in by.values() for e in es}
         root = self.out / REJECTS
         if root.is_dir():
-            for p in sorted(root.rglob("*.jpg")):
-                if p.relative_to(self.out).as_posix() not in listed:
+            for p in sorted(root.glob("*/*/*.jpg")):
+                # Only names a build of ours writes: a foreign file there is never deleted.
+                if _OURS.fullmatch(p.name) and p.relative_to(self.out).as_posix() not in listed:
                     p.unlink()
         root.mkdir(exist_ok=True)
         (self.out / INDEX).write_text(json.dumps(self.index, indent=1, sort_keys=True) + "\n")
@@ -60,6 +61,15 @@ class RejectStore:
 
 
 def discard(out: Path) -> None:
-    """Remove a previous build's rejects (only a folder with our index in it)."""
-    if (Path(out) / INDEX).exists():
-        shutil.rmtree(Path(out) / REJECTS)
+    """``--overwrite``: remove a previous build's rejects, only the names a build of ours writes
+    (and folders that are then empty)."""
+    root = Path(out) / REJECTS
+    if not root.is_dir():
+        return
+    for p in root.glob("*/*/*.jpg"):
+        if _OURS.fullmatch(p.name):
+            p.unlink()
+    (root / "index.json").unlink(missing_ok=True)
+    for d in sorted((d for d in root.rglob("*") if d.is_dir()), key=lambda d: -len(d.parts)) + [root]:
+        if not any(d.iterdir()):
+            d.rmdir()
