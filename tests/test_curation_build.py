@@ -19,7 +19,7 @@ from uniskill_data.stages.filters.config import DuplicatesFilter
 from uniskill_data.stages.transforms import decode_frame
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(480)  # 27-55 s on the 2-core machine; it hit 240 s at a load average of 100
 def test_a_duplicate_gets_no_depth(tmp_path):
     clips = write_clips(tmp_path / "clips")
     sources = [{"kind": "video_folder", "path": str(clips[n].parent), "embodiment": "human", "name": n} for n in ("moving", "copy")]
