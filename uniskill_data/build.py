@@ -33,12 +33,16 @@ from uniskill_data.build_task import make_sources
 from uniskill_data.config import PipelineConfig
 from uniskill_data.errors import BuildError, ShardError
 from uniskill_data.shards.layout import JOURNAL, MANIFEST
-from uniskill_data.shards.manifest import FilterCounts, Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
+from uniskill_data.shards.manifest import FilterCounts, Manifest, load_manifest, RejectEntry, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
 from uniskill_data.shards.spool import release
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
 from uniskill_data.stats import BuildStats
 from uniskill_data.curation.counts import filter_report, split_holdout
+from uniskill_data.curation.rejects import RejectStore, discard as discard_rejects
+from uniskill_data.curation.segments import split_sample
+from uniskill_data.build_task import episode_key
+from uniskill_data.stages.filters.rejects import duplicate_thumbnail
 from uniskill_data.stages.filters.duplicates import DuplicateIndex
 
 log = logging.getLogger(__name__)
@@ -119,6 +123,7 @@ def _prepare_out(out: Path, phash: str, overwrite: bool, journal: _Journal, reco
     manifest) unless work remains, and deletes only files a build of ours wrote."""
     if overwrite:
         discard_our_build(out)
+        discard_rejects(out)
     lines = journal.load()
     complete = (out / MANIFEST).exists()
     if (complete and not lines) or (lines and lines[0].get("pipeline_hash") != phash):
@@ -194,6 +199,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     # Per model stage (depth, latents): its counters, summed over written episodes and journaled.
     model_counts = {n: {"frames": 0, "computed": 0, "cache_hits": 0} for n in MODEL_STAGES if getattr(cfg, n, None)}
     dedup = DuplicateIndex(cfg.filters.duplicates if cfg.filters else None)
+    rejects = RejectStore(out, bool(cfg.filters and cfg.filters.write_rejects))
     start, shards = 0, []
     if resumed:
         last = resumed[-1]
@@ -202,6 +208,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         skipped = [(u, SkipEntry.model_validate(e)) for u, e in last["skipped"]]
         model_counts = {name: dict(last.get(name) or c) for name, c in model_counts.items()}
         dedup = DuplicateIndex(dedup.cfg, last.get("dedup"))
+        rejects = RejectStore(out, rejects.enabled, last.get("rejects"))
         shards = [ShardInfo(**line["shard"]) for line in resumed if line.get("shard")]
         if start == len(refs) and (out / MANIFEST).exists():
             try:
@@ -223,10 +230,12 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     eng = _engine(engine, workers, spool)
     writer = ShardWriter(out, cfg.shards.max_bytes, first_index=len(shards))
     stages = _model_stages(cfg, depth_cache, spool)
-    # Every unit's outcome in unit order: (unit, source, skip entry or None for a sample). The
-    # depth stage reads ahead, so outcomes are settled only as the writer reaches them; that
-    # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
-    outcomes: deque[tuple[int, int, SkipEntry | None]] = deque()
+    # Every unit's outcomes in unit order: (unit, source, skip entry, or for a sample whether it
+    # is its unit's last (a split episode yields several), a skip's reject thumbnails). The model
+    # stages read ahead, so outcomes are settled only as the writer reaches them; that keeps the
+    # journal's counts consistent with its `next_unit` whatever is in flight, and a shard closes
+    # (and the journal moves on) only between units.
+    outcomes: deque[tuple[int, int, SkipEntry | bool, list | None]] = deque()
 
     def samples() -> Iterator:
         for res in eng.map(cfg.resolved(), ((i, refs[i]) for i in range(start, len(refs)))):
@@ -234,14 +243,30 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             if res.skip is not None:
                 entry = SkipEntry.model_validate(res.skip)
                 log.warning("skipping %s [%s]: %s", entry.path, entry.episode, entry.reason)
-                outcomes.append((res.unit, res.source_index, entry))
+                outcomes.append((res.unit, res.source_index, entry, (res.aside or {}).get("rejects")))
                 continue
-            outcomes.append((res.unit, res.source_index, None))
-            yield res.sample
+            sample = res.sample
+            dup = dedup.check(sample.meta["source"], sample.meta["episode_id"], (sample.meta.get("filters") or {}).get("phash"), res.unit)
+            if dup is not None:  # in build order, so the first copy is kept at any worker count; before depth, so
+                # a duplicate's frames get no depth computed
+                entry = SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)
+                thumbs = duplicate_thumbnail(sample) if rejects.enabled else None
+                outcomes.append((res.unit, res.source_index, entry, thumbs))
+                release(sample)  # its spooled frames are never written
+                continue
+            parts = split_sample(sample)  # itself, or its shots (scene_cut.split_episodes)
+            for part in (p for p in parts if isinstance(p, dict)):  # shots with no pair, settled first
+                entry = SkipEntry(source=sample.meta["source"], path=sample.meta["path"], **part)
+                outcomes.append((res.unit, res.source_index, entry, None))
+            kept = [p for p in parts if not isinstance(p, dict)]
+            for i, part in enumerate(kept):
+                outcomes.append((res.unit, res.source_index, i == len(kept) - 1, None))
+                yield part
 
     def settle_skips() -> None:
-        while outcomes and outcomes[0][2] is not None:
-            unit, source_index, entry = outcomes.popleft()
+        while outcomes and isinstance(outcomes[0][2], SkipEntry):
+            unit, source_index, entry, thumbs = outcomes.popleft()
+            rejects.add(entry.source, episode_key(unit), entry.episode or entry.path, thumbs)
             skipped.append((unit, entry))
             stats.add_skip(source_index)
 
@@ -253,7 +278,8 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
             "stats": stats.to_json(),
             "skipped": [(u, e.model_dump(mode="json")) for u, e in skipped],
             **{name: dict(c) for name, c in model_counts.items()},
-            "dedup": dedup.state(),
+            "dedup": dedup.state(before=next_unit),
+            "rejects": rejects.state(),
         }
 
     show = sys.stderr.isatty() if progress is None else progress
@@ -267,20 +293,15 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     try:
         for sample in stream:
             settle_skips()
-            unit, source_index, _ = outcomes.popleft()
-            dup = dedup.check(sample.meta["source"], sample.meta["episode_id"], (sample.meta.get("filters") or {}).get("phash"))
-            if dup is not None:  # in build order, so the first copy is kept at any worker count
-                skipped.append((unit, SkipEntry(source=sample.meta["source"], path=sample.meta["path"], episode=sample.meta["episode_id"], reason=dup)))
-                stats.add_skip(source_index)
-                release(sample)  # its spooled frames are never written
-                continue
+            unit, source_index, unit_done, _ = outcomes.popleft()
             writer.write(sample)
             release(sample)
+            rejects.add(sample.meta["source"], sample.key, sample.meta["episode_id"], sample.aside.get("rejects"))
             stats.add_episode(source_index, sample)
             for name, c in model_counts.items():
                 for k in c:
                     c[k] += sample.counters.get(f"{name}_{k}", 0)
-            if writer.shard_is_full:  # close right after the episode that filled it
+            if writer.shard_is_full and unit_done:  # close after the episode (all its shots) that filled it
                 shards.append(writer.close_shard())
                 journal.append(journal_line(shards[-1], unit + 1))
                 last_journaled = unit + 1
@@ -312,6 +333,9 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     report = Report(inputs=len(refs) + len(listing_skips), skipped=real_skips, holdout=held_out)
     if cfg.filters is not None:
         report.filters = {k: FilterCounts(**v) for k, v in filter_report(stats.sources, all_skips).items()}
+    index = rejects.finish()
+    if index is not None:
+        report.rejects = {s: {r: [RejectEntry(**e) for e in es] for r, es in by.items()} for s, by in index.items()}
     if cfg.depth is not None:
         # Counted per written episode (and journaled), so a resumed build reports all its frames.
         report.depth = model_counts["depth"]
