@@ -5,6 +5,7 @@ uninterrupted build."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -34,6 +35,7 @@ from uniskill_data.config import PipelineConfig
 from uniskill_data.errors import BuildError, ShardError
 from uniskill_data.shards.layout import JOURNAL, MANIFEST
 from uniskill_data.shards.manifest import FilterCounts, Manifest, load_manifest, Report, ShardEntry, SkipEntry, SourceStats, ToolInfo, Totals
+from uniskill_data.shards.remote import default_staging, is_remote, open_remote, publish
 from uniskill_data.shards.spool import release
 from uniskill_data.shards.writer import ShardInfo, ShardWriter
 from uniskill_data.sources.base import EpisodeRef, Skipped
@@ -169,19 +171,33 @@ def run_build(
     overwrite: bool = False,
     progress: bool | None = None,
     depth_cache: str | Path | None = None,
+    engine_options: dict | None = None,
+    staging: str | Path | None = None,
 ) -> Manifest:
+    """``engine_options``: the Ray engine's ``address`` and ``gpus_per_depth_actor``. ``out`` may
+    be an object-store URI (``s3://...``): the build is staged in ``staging`` (default: under the
+    cache) and published there, the manifest last (shards/remote.py)."""
+    if is_remote(out):
+        url = str(out)
+        open_remote(url)  # a bad URI or bucket answers before any work
+        local = Path(staging).expanduser() if staging is not None else default_staging(url)
+        manifest = run_build(cfg, local, workers=workers, engine=engine, overwrite=overwrite, progress=progress,
+                             depth_cache=depth_cache, engine_options=engine_options)
+        publish(local, url, [(s.path, s.sha256) for s in manifest.shards])
+        return manifest
     out = Path(out)
     check_out_dir(out, overwrite)
     refs, listing_skips = list_units(cfg)
     phash = build_hash(cfg, refs)
     record = build_record(cfg.resolved(), __version__, [_ref_id(r) for r in refs])
     out.mkdir(parents=True, exist_ok=True)
-    with OutDirLock(out):
+    opts = dict(engine_options or {})
+    with OutDirLock(out), _runtime(engine, workers, opts):
         return _build_locked(cfg, out, refs, listing_skips, phash, record, workers=workers, engine=engine,
-                             overwrite=overwrite, progress=progress, depth_cache=depth_cache)
+                             overwrite=overwrite, progress=progress, depth_cache=depth_cache, opts=opts)
 
 
-def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engine, overwrite, progress, depth_cache):
+def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engine, overwrite, progress, depth_cache, opts):
     journal = _Journal(out, phash)
     resumed = _prepare_out(out, phash, overwrite, journal, record)
     stats = BuildStats(
@@ -221,7 +237,7 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
     spool = out / SPOOL / str(os.getpid())  # this run's in-flight episodes (shards/spool.py)
     eng = _engine(engine, workers, spool)
     writer = ShardWriter(out, cfg.shards.max_bytes, first_index=len(shards))
-    depth = _depth_stage(cfg, depth_cache, spool)
+    depth = _depth_stage(cfg, depth_cache, spool, engine, opts)
     # Every unit's outcome in unit order: (unit, source, skip entry or None for a sample). The
     # depth stage reads ahead, so outcomes are settled only as the writer reaches them; that
     # keeps the journal's counts consistent with its `next_unit` whatever is in flight.
@@ -340,13 +356,30 @@ def _engine(name: str, workers: int | None, spool: Path):
         from uniskill_data.engines.embedded import EmbeddedEngine
 
         return EmbeddedEngine(workers, spool_dir=str(spool))
-    raise BuildError(f"unknown engine {name!r}; available: embedded")
+    if name == "ray":
+        from uniskill_data.engines.ray import RayEngine
+
+        return RayEngine(workers, spool_dir=str(spool))
+    raise BuildError(f"unknown engine {name!r}; available: embedded, ray")
 
 
-def _depth_stage(cfg: PipelineConfig, cache_dir, spool: Path):
+def _runtime(engine: str, workers: int | None, opts: dict):
+    """The engine's runtime for the whole build (Ray: started or joined here, stopped after)."""
+    if engine != "ray":
+        return contextlib.nullcontext()
+    from uniskill_data.engines.ray import RayRuntime
+
+    return RayRuntime(opts.get("address"), workers)
+
+
+def _depth_stage(cfg: PipelineConfig, cache_dir, spool: Path, engine: str = "embedded", opts: dict | None = None):
     depth_cfg = getattr(cfg, "depth", None)
     if depth_cfg is None:
         return None
+    if engine == "ray":  # the same stage, its forward passes on a pool of Ray actors
+        from uniskill_data.engines.ray_depth import RayDepthStage
+
+        return RayDepthStage(depth_cfg, cache_dir, spool_dir=spool, gpus_per_actor=(opts or {}).get("gpus_per_depth_actor"))
     from uniskill_data.stages.depth import DepthStage
 
     return DepthStage(depth_cfg, cache_dir, spool_dir=spool)
