@@ -231,3 +231,39 @@ def test_depth_on_an_actor_pool_is_byte_identical_to_embedded(cluster, tmp_path)
     assert emb.report.depth["cache_hits"] > 0 and emb.report.depth["computed"] > 0
     assert got.report.depth == emb.report.depth
     assert tree(tmp_path / "ray") == tree(tmp_path / "emb")
+
+
+@pytest.mark.timeout(240)
+def test_an_object_store_output_holds_the_same_bytes(cluster, tmp_path, monkeypatch):
+    """``--out s3://...`` against moto's local S3 server, read back with boto3 (not the pyarrow
+    client that wrote it). A publish cut short (a shard and the manifest gone) is completed."""
+    boto3 = pytest.importorskip("boto3")
+    from moto.server import ThreadedMotoServer
+
+    for k, v in {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test", "AWS_DEFAULT_REGION": "us-east-1"}.items():
+        monkeypatch.setenv(k, v)
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    try:
+        host, port = server.get_host_and_port()
+        s3 = boto3.client("s3", endpoint_url=f"http://{host}:{port}", region_name="us-east-1")
+        s3.create_bucket(Bucket="ds")
+        root = videos(tmp_path / "in", ["a.mp4", "b.mp4", "c.mp4"])
+        data = small_pipeline(root)
+        run_build(load_pipeline(data=data), tmp_path / "emb", workers=2, progress=False)
+        want = tree(tmp_path / "emb")
+        url = f"s3://ds/run1?endpoint_override={host}:{port}&scheme=http&region=us-east-1"
+
+        def objects() -> dict[str, bytes]:
+            listed = s3.list_objects_v2(Bucket="ds", Prefix="run1/").get("Contents", [])
+            return {o["Key"][len("run1/"):]: s3.get_object(Bucket="ds", Key=o["Key"])["Body"].read() for o in listed}
+
+        run_build(load_pipeline(data=data), url, workers=2, engine="ray", progress=False, staging=tmp_path / "stage")
+        assert objects() == want and len(want) > 2
+        s3.delete_object(Bucket="ds", Key="run1/" + MANIFEST)
+        first = sorted(k for k in want if k != MANIFEST)[0]
+        s3.delete_object(Bucket="ds", Key="run1/" + first)
+        run_build(load_pipeline(data=data), url, workers=2, engine="ray", progress=False, staging=tmp_path / "stage")
+        assert objects() == want
+    finally:
+        server.stop()
