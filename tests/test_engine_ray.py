@@ -24,6 +24,7 @@ from tests.conftest import REPO, pipeline_dict
 from tests.fixtures.videos import write_video
 from uniskill_data.build import run_build
 from uniskill_data.config import load_pipeline
+from uniskill_data.engines.ray import LOCAL_ENV, start_local
 from uniskill_data.shards.layout import MANIFEST
 
 ray = pytest.importorskip("ray")
@@ -64,9 +65,10 @@ def cluster(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("PYTHONPATH", f"{hook}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
         mp.setenv("STALL_DIR", str(stall))
-        mp.setenv("RAY_USAGE_STATS_ENABLED", "0")
+        for k, v in LOCAL_ENV.items():
+            mp.setenv(k, v)
         before = {p.pid for p in psutil.Process().children(recursive=True)}
-        ctx = ray.init(num_cpus=2, object_store_memory=200 * 2**20, include_dashboard=False, log_to_driver=False)
+        ctx = start_local(2, 200 * 2**20)
         started = [p for p in psutil.Process().children(recursive=True) if p.pid not in before]
     try:
         yield {"address": ctx.address_info["address"], "stall": stall, "hook": hook}

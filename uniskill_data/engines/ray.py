@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 # The embedded engine's words for the same event (engines/embedded.py), so skips match.
 DIED = "the worker process died while reading this input (a decoder crash, or out of memory)"
 LOCAL_OBJECT_STORE_BYTES = 256 * 2**20  # a local runtime's object store: results are metadata, frames are spooled
+LOCAL_ENV = {"RAY_USAGE_STATS_ENABLED": "0"}  # a local runtime never reports usage (a value the user set is kept)
 
 # One EpisodeTask per Ray worker process and pipeline (opening sources, building encoders), kept
 # across the tasks that process runs.
@@ -64,6 +65,24 @@ def import_ray():
     return ray
 
 
+def start_local(cpus: int, object_store_bytes: int = LOCAL_OBJECT_STORE_BYTES, attempts: int = 5):
+    """``ray.init`` of a local runtime, no dashboard. Its raylet gives the metrics agent a fixed
+    15 s to start (not configurable in Ray 2.60) and dies if it is late, which happens on a
+    loaded machine: such a start is cleaned up and tried again."""
+    ray = import_ray()
+    for k, v in LOCAL_ENV.items():
+        os.environ.setdefault(k, v)
+    for attempt in range(attempts):
+        try:
+            return ray.init(num_cpus=cpus, object_store_memory=object_store_bytes, include_dashboard=False,
+                            log_to_driver=False)
+        except Exception as exc:  # Ray raises a bare Exception for a node that timed out starting
+            ray.shutdown()
+            if attempt == attempts - 1 or "timed out during startup" not in str(exc):
+                raise RuntimeError(str(exc)) from None
+            log.warning("the local Ray runtime did not start in time (a loaded machine?); trying again")
+
+
 class RayRuntime:
     """Connect to Ray for one build: join ``address`` (``auto`` or ``HOST:PORT``), reuse a runtime
     this process already started, or start a local one that stops with the build."""
@@ -76,13 +95,11 @@ class RayRuntime:
         ray = import_ray()
         if ray.is_initialized():
             return self
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         try:
             if self.address:
                 ray.init(address=self.address, log_to_driver=False)
             else:
-                ray.init(num_cpus=self.cpus or os.cpu_count() or 1, object_store_memory=LOCAL_OBJECT_STORE_BYTES,
-                         include_dashboard=False, log_to_driver=False)
+                start_local(self.cpus or os.cpu_count() or 1)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             where = f"the Ray cluster at --ray-address {self.address}" if self.address else "a local Ray runtime"
             raise BuildError(f"cannot start or join {where}: {exc}") from None
