@@ -97,7 +97,8 @@ def videos(root: Path, names, frames=24) -> Path:
 
 def small_pipeline(root: Path, **extra) -> dict:
     # Shards of ~1 episode, so there are many boundaries for completion order to disturb.
-    return pipeline_dict(root, frames={"size": 32}, pairs={"per_episode": 2}, shards={"max_bytes": 20_000}, **extra)
+    return pipeline_dict(root, frames={"size": 32}, pairs={"per_episode": 2, "k_seconds": [0.2, 0.5]},
+                         shards={"max_bytes": 20_000}, **extra)
 
 
 @pytest.mark.timeout(300)
@@ -249,22 +250,24 @@ def test_an_object_store_output_holds_the_same_bytes(cluster, tmp_path, monkeypa
     try:
         host, port = server.get_host_and_port()
         s3 = boto3.client("s3", endpoint_url=f"http://{host}:{port}", region_name="us-east-1")
-        s3.create_bucket(Bucket="ds")
+        s3.create_bucket(Bucket="uniskill-test")
         root = videos(tmp_path / "in", ["a.mp4", "b.mp4", "c.mp4"])
         data = small_pipeline(root)
         run_build(load_pipeline(data=data), tmp_path / "emb", workers=2, progress=False)
         want = tree(tmp_path / "emb")
-        url = f"s3://ds/run1?endpoint_override={host}:{port}&scheme=http&region=us-east-1"
+        url = f"s3://uniskill-test/run1?endpoint_override={host}:{port}&scheme=http&region=us-east-1"
 
         def objects() -> dict[str, bytes]:
-            listed = s3.list_objects_v2(Bucket="ds", Prefix="run1/").get("Contents", [])
-            return {o["Key"][len("run1/"):]: s3.get_object(Bucket="ds", Key=o["Key"])["Body"].read() for o in listed}
+            listed = s3.list_objects_v2(Bucket="uniskill-test", Prefix="run1/").get("Contents", [])
+            # (pyarrow also leaves empty "dir/" marker objects, which no reader takes for a file)
+            return {o["Key"][len("run1/"):]: s3.get_object(Bucket="uniskill-test", Key=o["Key"])["Body"].read()
+                    for o in listed if not o["Key"].endswith("/")}
 
         run_build(load_pipeline(data=data), url, workers=2, engine="ray", progress=False, staging=tmp_path / "stage")
         assert objects() == want and len(want) > 2
-        s3.delete_object(Bucket="ds", Key="run1/" + MANIFEST)
+        s3.delete_object(Bucket="uniskill-test", Key="run1/" + MANIFEST)
         first = sorted(k for k in want if k != MANIFEST)[0]
-        s3.delete_object(Bucket="ds", Key="run1/" + first)
+        s3.delete_object(Bucket="uniskill-test", Key="run1/" + first)
         run_build(load_pipeline(data=data), url, workers=2, engine="ray", progress=False, staging=tmp_path / "stage")
         assert objects() == want
     finally:

@@ -72,12 +72,22 @@ def start_local(cpus: int, object_store_bytes: int = LOCAL_OBJECT_STORE_BYTES, a
     ray = import_ray()
     for k, v in LOCAL_ENV.items():
         os.environ.setdefault(k, v)
+    import psutil  # a dependency of ray
+
+    me = psutil.Process()
     for attempt in range(attempts):
+        before = {p.pid for p in me.children(recursive=True)}
         try:
             return ray.init(num_cpus=cpus, object_store_memory=object_store_bytes, include_dashboard=False,
                             log_to_driver=False)
         except Exception as exc:  # Ray raises a bare Exception for a node that timed out starting
-            ray.shutdown()
+            ray.shutdown()  # does not stop the processes of a start that failed: that is done here
+            for p in me.children(recursive=True):
+                if p.pid not in before:
+                    try:
+                        p.kill()
+                    except psutil.NoSuchProcess:
+                        pass
             if attempt == attempts - 1 or "timed out during startup" not in str(exc):
                 raise RuntimeError(str(exc)) from None
             log.warning("the local Ray runtime did not start in time (a loaded machine?); trying again")
