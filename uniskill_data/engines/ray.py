@@ -72,7 +72,7 @@ def start_local(cpus: int, object_store_bytes: int = LOCAL_OBJECT_STORE_BYTES, a
     ray = import_ray()
     for k, v in LOCAL_ENV.items():
         os.environ.setdefault(k, v)
-    import psutil  # a dependency of ray
+    import psutil  # in the lock (via rerun-sdk and ray)
 
     me = psutil.Process()
     for attempt in range(attempts):
