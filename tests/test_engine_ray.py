@@ -272,3 +272,18 @@ def test_an_object_store_output_holds_the_same_bytes(cluster, tmp_path, monkeypa
         assert objects() == want
     finally:
         server.stop()
+
+
+def test_ray_flags_need_the_ray_engine(tmp_path, capsys):
+    from uniskill_data.cli import main
+
+    root = videos(tmp_path / "in", ["a.mp4"])
+    import yaml
+
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(yaml.safe_dump(small_pipeline(root)))
+    assert main(["build", str(pipe), "--out", str(tmp_path / "o"), "--ray-address", "auto"]) == 2
+    assert "--ray-address and --ray-gpus-per-depth-actor need --engine ray" in capsys.readouterr().err
+    assert main(["build", str(pipe), "--out", str(tmp_path / "o"), "--staging", str(tmp_path / "s")]) == 2
+    assert "--staging is for an object-store --out" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

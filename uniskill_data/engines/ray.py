@@ -36,7 +36,10 @@ log = logging.getLogger(__name__)
 # The embedded engine's words for the same event (engines/embedded.py), so skips match.
 DIED = "the worker process died while reading this input (a decoder crash, or out of memory)"
 LOCAL_OBJECT_STORE_BYTES = 256 * 2**20  # a local runtime's object store: results are metadata, frames are spooled
-LOCAL_ENV = {"RAY_USAGE_STATS_ENABLED": "0"}  # a local runtime never reports usage (a value the user set is kept)
+# A local runtime never reports usage, and gives a worker process 10 minutes (not 60 s) to
+# register: on a shared machine (load 50 on 2 cores was seen) a cold Python start takes longer,
+# and Ray then fails the task as if the environment were broken. A value the user set is kept.
+LOCAL_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_worker_register_timeout_seconds": "600"}
 
 # One EpisodeTask per Ray worker process and pipeline (opening sources, building encoders), kept
 # across the tasks that process runs.

@@ -77,16 +77,22 @@ class RayDepthStage(DepthStage):
     def __post_init__(self) -> None:
         ray = import_ray()
         self.fingerprint = model_fingerprint(self.config.model)
-        gpus = float(ray.cluster_resources().get("GPU", 0))
-        per = self.gpus_per_actor if self.gpus_per_actor is not None else (1.0 if gpus else 0.0)
-        if per > 0:
-            n = max(1, int(gpus // per)) if gpus >= per else 0
-            if n == 0:
-                from uniskill_data.errors import BuildError
+        from uniskill_data.errors import BuildError
 
-                raise BuildError(f"--ray-gpus-per-depth-actor {per}: the Ray cluster has {gpus:g} GPUs")
+        gpus = float(ray.cluster_resources().get("GPU", 0))
+        on_cpu = self.config.device in ("cpu", "mps")  # asked for explicitly in the pipeline
+        per = self.gpus_per_actor if self.gpus_per_actor is not None else (1.0 if gpus and not on_cpu else 0.0)
+        if per > 0 and on_cpu:
+            raise BuildError(f"--ray-gpus-per-depth-actor {per:g} asks for GPUs, but depth.device is "
+                             f"{self.config.device}; set depth.device to auto or cuda, or drop the flag")
+        if per > 0:
+            n = int(gpus // per)
+            if n == 0:
+                raise BuildError(f"--ray-gpus-per-depth-actor {per:g}: the Ray cluster has {gpus:g} GPUs")
             opts = {"num_gpus": per, "num_cpus": 1}
-            device = "cuda" if self.config.device in ("auto", "cpu") else self.config.device
+            # Ray shows an actor only its own GPUs (CUDA_VISIBLE_DEVICES): "cuda" is that one,
+            # whatever index the pipeline named.
+            device = "cuda"
         else:
             n, opts, device = 1, {"num_cpus": 0}, None
         actor = ray.remote(_DepthActor).options(max_restarts=3, max_task_retries=3, **opts)
