@@ -101,6 +101,40 @@ def small_pipeline(root: Path, **extra) -> dict:
                          shards={"max_bytes": 20_000}, **extra)
 
 
+def cli_build(data: dict, out: Path, tmp: Path, *extra: str) -> subprocess.Popen:
+    import yaml
+
+    pipe = tmp / f"{out.name}.yaml"
+    pipe.write_text(yaml.safe_dump(data))
+    cmd = [str(REPO / ".venv" / "bin" / "uniskill-data"), "build", str(pipe), "--out", str(out),
+           "--engine", "ray", "--no-progress", *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.timeout(240)
+def test_a_local_runtime_starts_and_stops_with_the_build(tmp_path):
+    """Without --ray-address the build starts its own runtime and leaves none of it behind."""
+    root = videos(tmp_path / "in", ["a.mp4", "b.mp4"])
+    proc = cli_build(small_pipeline(root), tmp_path / "ds", tmp_path, "--workers", "1")
+    seen: dict[int, psutil.Process] = {}
+    parent = psutil.Process(proc.pid)
+    while proc.poll() is None:
+        try:
+            for child in parent.children(recursive=True):
+                seen.setdefault(child.pid, child)
+        except psutil.NoSuchProcess:
+            break
+        time.sleep(0.2)
+    assert proc.returncode == 0, proc.stdout.read()
+    assert (tmp_path / "ds" / MANIFEST).exists() and len(seen) >= 2  # the runtime's processes
+    deadline = time.time() + 30
+    alive = list(seen.values())
+    while alive and time.time() < deadline:
+        alive = [p for p in alive if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+        time.sleep(0.5)
+    assert not alive, [p.cmdline()[:3] for p in alive]
+
+
 @pytest.mark.timeout(300)
 def test_mixed_formats_are_byte_identical_to_embedded(cluster, tmp_path):
     from tests.fixtures.formats import fixture_module
@@ -159,16 +193,6 @@ def test_a_worker_killed_mid_task_loses_and_duplicates_nothing(cluster, tmp_path
     assert tree(tmp_path / "ray") == tree(clean)
 
 
-def cli_build(data: dict, out: Path, tmp: Path, *extra: str) -> subprocess.Popen:
-    import yaml
-
-    pipe = tmp / f"{out.name}.yaml"
-    pipe.write_text(yaml.safe_dump(data))
-    cmd = [str(REPO / ".venv" / "bin" / "uniskill-data"), "build", str(pipe), "--out", str(out),
-           "--engine", "ray", "--no-progress", *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
 @pytest.mark.timeout(300)
 def test_a_driver_killed_mid_build_resumes_to_the_same_bytes(cluster, tmp_path):
     root = videos(tmp_path / "in", ["a.mp4", "b.mp4", "c.mp4", "d.mp4", "e_stall.mp4", "f.mp4", "g.mp4"])
@@ -190,30 +214,6 @@ def test_a_driver_killed_mid_build_resumes_to_the_same_bytes(cluster, tmp_path):
     m = run_build(load_pipeline(data=data), out, workers=2, engine="ray", progress=False)
     assert m.totals.episodes == 7 and m.report.skipped == []
     assert tree(out) == tree(tmp_path / "clean")
-
-
-@pytest.mark.timeout(240)
-def test_a_local_runtime_starts_and_stops_with_the_build(tmp_path):
-    """Without --ray-address the build starts its own runtime and leaves none of it behind."""
-    root = videos(tmp_path / "in", ["a.mp4", "b.mp4"])
-    proc = cli_build(small_pipeline(root), tmp_path / "ds", tmp_path, "--workers", "1")
-    seen: dict[int, psutil.Process] = {}
-    parent = psutil.Process(proc.pid)
-    while proc.poll() is None:
-        try:
-            for child in parent.children(recursive=True):
-                seen.setdefault(child.pid, child)
-        except psutil.NoSuchProcess:
-            break
-        time.sleep(0.2)
-    assert proc.returncode == 0, proc.stdout.read()
-    assert (tmp_path / "ds" / MANIFEST).exists() and len(seen) >= 2  # the runtime's processes
-    deadline = time.time() + 30
-    alive = list(seen.values())
-    while alive and time.time() < deadline:
-        alive = [p for p in alive if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
-        time.sleep(0.5)
-    assert not alive, [p.cmdline()[:3] for p in alive]
 
 
 @pytest.mark.timeout(300)
