@@ -31,6 +31,7 @@ bench: setup
 	@$(PY) bench/robosuite_demos.py
 	@$(PY) bench/shard_parse.py
 	@$(PY) bench/workers.py
+	@$(PY) bench/ray_scaling.py
 	@$(PY) bench/build_memory.py
 	@$(PY) bench/curation_throughput.py
 	@$(PY) bench/train_throughput.py
