@@ -54,6 +54,24 @@ if bt is not None:
                 time.sleep(120)
         return _call(self, unit, ref)
     bt.EpisodeTask.__call__ = _hooked
+try:
+    import uniskill_data.engines.ray_depth as rd
+except Exception:
+    rd = None
+if rd is not None:
+    _infer = rd._DepthActor.infer
+    def _infer_hooked(self, frames):
+        # $STALL_DIR/depth.on: the first batch of a depth actor stalls, pid in depth.pid
+        stall = os.environ.get("STALL_DIR")
+        if stall and os.path.exists(os.path.join(stall, "depth.on")):
+            mark = os.path.join(stall, "depth.pid")
+            if not os.path.exists(mark):
+                with open(mark + ".tmp", "w") as f:
+                    f.write(str(os.getpid()))
+                os.replace(mark + ".tmp", mark)
+                time.sleep(120)
+        return _infer(self, frames)
+    rd._DepthActor.infer = _infer_hooked
 """
 
 
@@ -234,6 +252,23 @@ def test_depth_on_an_actor_pool_is_byte_identical_to_embedded(cluster, tmp_path)
     assert emb.report.depth["cache_hits"] > 0 and emb.report.depth["computed"] > 0
     assert got.report.depth == emb.report.depth
     assert tree(tmp_path / "ray") == tree(tmp_path / "emb")
+
+    # The depth actor killed in its first batch: Ray restarts it and retries the batch.
+    (cluster["stall"] / "depth.on").touch()
+    mark = cluster["stall"] / "depth.pid"
+    done: dict = {}
+    t = threading.Thread(target=lambda: done.setdefault("m", run_build(
+        load_pipeline(data=data), tmp_path / "ray_killed", workers=2, engine="ray", progress=False,
+        depth_cache=tmp_path / "c3")))
+    t.start()
+    deadline = time.time() + 150
+    while not mark.exists():
+        assert time.time() < deadline and t.is_alive(), "the depth actor never stalled"
+        time.sleep(0.1)
+    os.kill(int(mark.read_text()), signal.SIGKILL)
+    t.join(180)
+    assert not t.is_alive() and done["m"].report.depth == emb.report.depth
+    assert tree(tmp_path / "ray_killed") == tree(tmp_path / "emb")
 
 
 @pytest.mark.timeout(240)
