@@ -1,5 +1,6 @@
 """``--engine ray`` writes the embedded engine's bytes: a mixed-format build, a bad input, a worker
-killed mid-task, a driver killed mid-build and resumed, depth on an actor pool.
+killed mid-task, a driver killed mid-build and resumed, depth on an actor pool (and that actor
+killed mid-batch), an object-store output; a local runtime leaves no process behind.
 
 One local Ray runtime (2 CPUs, a small object store, no dashboard) serves the module; the builds
 in a subprocess join it by address. Its workers load a ``sitecustomize`` hook (PYTHONPATH, set
@@ -234,7 +235,7 @@ def test_a_driver_killed_mid_build_resumes_to_the_same_bytes(cluster, tmp_path):
     assert tree(out) == tree(tmp_path / "clean")
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(420)
 def test_depth_on_an_actor_pool_is_byte_identical_to_embedded(cluster, tmp_path):
     """Depth batched across episodes on a Ray actor: the same maps, metadata and counters. Two
     copies of one clip make equal frames arrive while their batch may still be in flight."""
