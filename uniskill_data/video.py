@@ -52,27 +52,73 @@ def clockwise_degrees(display_rotation: float) -> int:
     return (4 - quarter_turns(display_rotation)) % 4 * 90
 
 
+# Shrinking 8-bit 4:2:0 / 4:2:2 video goes through 4:4:4 at the target size: libswscale area-averages
+# the Y, U and V planes each to the output grid (what the float reference does), then converts
+# 4:4:4 to RGB unscaled. Against the one-step area + full_chroma_int + accurate_rnd conversion
+# that costs ~30% less scaling CPU (the build's largest cost after decoding, see README
+# Performance) for 0.4-1 dB less PSNR, still 2-6 dB above cv2's INTER_AREA on the RGB frame.
+# The j (full-range) formats keep their range through the 4:4:4 step.
+TWO_STEP_FLAGS = _SWS_AREA  # ffmpeg: scale=W:H:flags=area,format=yuv444p,scale=flags=area
+FULL_CHROMA = {"yuv420p": "yuv444p", "yuv422p": "yuv444p", "yuvj420p": "yuvj444p", "yuvj422p": "yuvj444p"}
+
+
 class RGBFrames:
     """``av.VideoFrame`` -> upright RGB uint8, scaled by libswscale when a plan asks.
 
     Rotation is applied to the displayed geometry first: the plan sees the frame as a player
     shows it (a portrait phone video is taller than wide), the decoder scales the coded picture
-    to the matching size, and the small result is turned with ``np.rot90`` (exact, cheap)."""
+    to the matching size, and the small result is turned with ``np.rot90`` (exact, cheap).
 
-    def __init__(self, resize_to: SizePlan | None = None):
+    ``left_half``: the frame is side-by-side stereo and only its left view (the left
+    ``width // 2`` columns, as DROID's reader cuts it) is wanted; the plan sees that view. When
+    the view shrinks at least 2x across and the width is even, the whole frame is area-scaled to
+    twice the planned width and cut: the seam falls on an output pixel boundary, so no right-view pixel is averaged
+    into the left view (tests/test_decoder_scaling.py checks the seam columns against a float
+    reference of the view alone).
+
+    One instance serves one decode pass: its reformatters keep their libswscale contexts
+    (``sws_getCachedContext``) instead of building one per frame."""
+
+    def __init__(self, resize_to: SizePlan | None = None, left_half: bool = False):
         self.resize_to = resize_to
+        self.left_half = left_half
+        self._sws: tuple | None = None  # (reformatter to 4:4:4 or RGB, reformatter 4:4:4 -> RGB)
+
+    def _reformat(self, frame, w: int, h: int) -> np.ndarray:
+        if self._sws is None:
+            from av.video.reformatter import VideoReformatter
+
+            self._sws = (VideoReformatter(), VideoReformatter())
+        first, second = self._sws
+        if w * h >= frame.width * frame.height:
+            return first.reformat(frame, w, h, "rgb24", interpolation=ENLARGE_FLAGS).to_ndarray()
+        mid = FULL_CHROMA.get(frame.format.name)
+        if mid is None:
+            return first.reformat(frame, w, h, "rgb24", interpolation=SHRINK_FLAGS).to_ndarray()
+        yuv = first.reformat(frame, w, h, mid, interpolation=TWO_STEP_FLAGS)
+        return second.reformat(yuv, format="rgb24", interpolation=TWO_STEP_FLAGS).to_ndarray()
 
     def __call__(self, frame) -> np.ndarray:
         turns = quarter_turns(frame.rotation)
-        ch, cw = frame.height, frame.width
+        if self.left_half and (turns or frame.width % 2):
+            # Not seen in DROID (even widths, no display matrix): cut the upright full-size frame;
+            # the caller's transform resizes the view.
+            rgb = frame.to_ndarray(format="rgb24")
+            rgb = np.rot90(rgb, turns) if turns else rgb
+            return np.ascontiguousarray(rgb[:, : rgb.shape[1] // 2])
+        ch, cw = frame.height, frame.width // 2 if self.left_half else frame.width
         dh, dw = (cw, ch) if turns % 2 else (ch, cw)
         th, tw = self.resize_to(dh, dw) if self.resize_to is not None else (dh, dw)
-        if (th, tw) == (dh, dw):
+        if (th, tw) == (dh, dw) or (self.left_half and (th > dh or 2 * tw > dw)):
+            # Below a 2x horizontal shrink libswscale's area filter reaches across the stereo
+            # seam (measured: a bright right view lifts the last column): cut at full size, and
+            # the caller's transform resizes the view.
             rgb = frame.to_ndarray(format="rgb24")
         else:
             h, w = (tw, th) if turns % 2 else (th, tw)  # the coded picture's target size
-            flags = SHRINK_FLAGS if w * h < cw * ch else ENLARGE_FLAGS
-            rgb = frame.reformat(w, h, "rgb24", interpolation=flags).to_ndarray()
+            rgb = self._reformat(frame, 2 * w if self.left_half else w, h)
+        if self.left_half:
+            return np.ascontiguousarray(rgb[:, : rgb.shape[1] // 2])
         return np.ascontiguousarray(np.rot90(rgb, turns)) if turns else rgb
 
 
@@ -196,10 +242,11 @@ def _check_not_truncated(container, ts: np.ndarray, fps: float, path: Path, epis
 
 def decode_frames(path: str | Path, *, episode: str | None = None, stream_index: int = 0,
                   max_pixels: int = DEFAULT_MAX_PIXELS, pts: np.ndarray | None = None,
-                  resize_to: SizePlan | None = None) -> Iterator[np.ndarray]:
+                  resize_to: SizePlan | None = None, left_half: bool = False) -> Iterator[np.ndarray]:
     """Every frame as upright RGB uint8 (H, W, 3), in presentation order, in one sequential pass;
     scaled in the decoder to ``resize_to``'s size when given. A stream declaring more than
-    ``max_pixels`` per frame is refused before decoding.
+    ``max_pixels`` per frame is refused before decoding. ``left_half``: only the left view of
+    side-by-side stereo (``RGBFrames``).
 
     ``pts`` (``probe_timestamps``' sorted presentation timestamps): every decoded frame must come
     out at its place in that order. The decoder reorders B-frames itself, but a stream without
@@ -209,7 +256,7 @@ def decode_frames(path: str | Path, *, episode: str | None = None, stream_index:
 
     path = Path(path)
     container = _open(path, episode)
-    to_rgb = RGBFrames(resize_to)
+    to_rgb = RGBFrames(resize_to, left_half)
     try:
         stream = container.streams.video[stream_index]
         check_pixels(stream.codec_context.width, stream.codec_context.height, max_pixels, path=str(path), episode=episode)

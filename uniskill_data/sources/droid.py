@@ -270,10 +270,10 @@ class DroidSource(Source):
             camera=camera,
             fps=FPS,
             timestamps=timestamps,
-            frames=lambda: _frames(decode_frames(mp4, episode=ref.key), n, stereo),
-            # A stereo file's left view is cut from the full frame, so it is not scaled in the decoder.
-            scaled_frames=None if stereo else (
-                lambda plan: _frames(decode_frames(mp4, episode=ref.key, resize_to=plan), n, False)),
+            frames=lambda: _frames(decode_frames(mp4, episode=ref.key, left_half=stereo), n),
+            # A stereo file's left view is scaled in the decoder too: the whole frame to twice the
+            # planned width, then cut on the seam (video.RGBFrames).
+            scaled_frames=lambda plan: _frames(decode_frames(mp4, episode=ref.key, resize_to=plan, left_half=stereo), n),
             path=str(mp4),
             language=language,
             actions=actions,
@@ -329,10 +329,9 @@ class DroidSource(Source):
             raise SourceError(f"HDF5 read failed (truncated?): {exc}", path=str(path), episode=episode) from None
 
 
-def _frames(frames: Iterator[np.ndarray], n: int, stereo: bool) -> Iterator[np.ndarray]:
-    """The first ``n`` frames (a truncated episode stops early), left view of a stereo frame."""
-    for frame in itertools.islice(frames, n):
-        yield np.ascontiguousarray(frame[:, : frame.shape[1] // 2]) if stereo else frame
+def _frames(frames: Iterator[np.ndarray], n: int) -> Iterator[np.ndarray]:
+    """The first ``n`` frames (a truncated episode stops early)."""
+    return itertools.islice(frames, n)
 
 
 def _check_timestamps_json(path: Path, received: np.ndarray | None, n: int, episode: str) -> dict | None:
