@@ -162,18 +162,35 @@ def resize_psnr(paths: list[Path], size: int, every: int = 15) -> tuple[float, f
     return float(np.mean(new)), float(np.mean(old))
 
 
-@contextlib.contextmanager
-def old_resize():
-    """The build as it was: decoders yield full-size RGB and FrameTransform resizes it with cv2
-    (1-worker builds run in this process, so patching the data model here is enough)."""
+OLD_RESIZE = "UNISKILL_BENCH_OLD_RESIZE"  # read when a build worker imports this file as __mp_main__
+
+
+def _patch_old_resize():
     from uniskill_data.episode import Episode
 
     original = Episode.iter_frames
     Episode.iter_frames = lambda self, resize_to=None: original(self)
+    return original
+
+
+@contextlib.contextmanager
+def old_resize():
+    """The build as it was: decoders yield full-size RGB and FrameTransform resizes it with cv2.
+    Build workers are spawned processes that import this file as their ``__main__`` (spawn
+    does), so the patch is applied there through the environment they inherit, and here."""
+    from uniskill_data.episode import Episode
+
+    os.environ[OLD_RESIZE] = "1"
+    original = _patch_old_resize()
     try:
         yield
     finally:
         Episode.iter_frames = original
+        del os.environ[OLD_RESIZE]
+
+
+if os.environ.get(OLD_RESIZE) == "1" and __name__ != "__main__":
+    _patch_old_resize()  # in a build worker started while old_resize() was on
 
 
 def paper_loader(paths: list[Path], pairs: int, size: int, fps: float = 30.0) -> tuple[int, float]:
@@ -209,10 +226,31 @@ def our_build(source: Path | dict, out: Path, workers: int, pairs: dict, size: i
     if isinstance(source, Path):
         source = {"kind": "video_folder", "path": str(source), "embodiment": "human"}
     cfg = load_pipeline(data={"sources": [source], "pairs": pairs, "frames": {"size": size}})
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, k0 = time.perf_counter(), time.process_time(), _children_cpu()
     m = run_build(cfg, out, workers=workers, overwrite=True, progress=False)
-    our_build.cpu_s = time.process_time() - c0  # meaningful for 1 worker (in this process) only
+    # This process and its worker processes (all joined when run_build returns), all threads.
+    our_build.cpu_s = time.process_time() - c0 + _children_cpu() - k0
     return m, time.perf_counter() - t0
+
+
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def startup_seconds(root: Path, repeats: int) -> tuple[float, float]:
+    """The fixed cost of a 1-worker build: wall and CPU seconds of a build of one 8-frame 64x36
+    clip (the worker's start, its imports, the pool's shutdown, the manifest), best of N."""
+    clip = root / "tiny"
+    clip.mkdir(parents=True, exist_ok=True)
+    _write_h264(clip / "tiny.mp4", 64, 36, (np.full((36, 64, 3), 30 * i, np.uint8) for i in range(8)))
+    best = (float("inf"), float("inf"))
+    for _ in range(repeats):
+        _, dt = our_build(clip, root / "tiny-out", 1, {"per_episode": 1, "k_frames": 2}, 32)
+        best = min(best, (dt, our_build.cpu_s))
+    return best
 
 
 def our_loader(out: Path, epochs: int) -> tuple[int, float, float]:

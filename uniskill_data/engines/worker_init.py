@@ -73,7 +73,19 @@ class LimitedSpawnProcess(SpawnProcess):
 
     def run(self) -> None:
         limit_threads()
-        super().run()
+        super().run()  # returns once the pool has told this worker to stop: its results are sent
+        # Skip the interpreter's teardown (numpy, cv2, FFmpeg's decoders and thread pools): it
+        # is most of the 0.4-0.7 s a build waited for its worker to exit (bench/build_throughput.py
+        # start-up row). The pool's result queue writes synchronously, so nothing is pending;
+        # flush what Python would flush. A run that raised exits the ordinary way.
+        if "logging" in sys.modules:
+            sys.modules["logging"].shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        os._exit(0)
 
 
 def spawn_context(workers: int) -> SpawnContext:
