@@ -4,7 +4,8 @@ Per set of 720p clips (textured and moving; low-texture: a static scene with one
 object, like robot lab footage; the DROID fixture at 1280x720 read through the droid source):
 
     (a) decode floor    PyAV sequential decode, scaled to 256 RGB by libswscale, one process
-    (a'') same, with the SWS flags the build uses (area + full chroma + accurate rounding)
+    (a'') same, at one-step area + full chroma + accurate rounding (the build's flags before
+                        the 4:4:4 two-step, uniskill_data/video.py)
     (a') old floor      PyAV decode to full-size RGB + cv2.resize(INTER_AREA), as the old build did
     (c) our build       `uniskill-data build`, 1 worker: new (decoder-side scaling) and old (cv2
                         resize of full-size RGB), and all cores
@@ -19,8 +20,13 @@ Once, on the textured set:
                         to LeRobot v3 at the stored size by LeRobotDataset's own writer
     (e) peak memory     of a 1-worker build of N and 4N episodes (must not grow with N)
 
-Usage: .venv/bin/python bench/build_throughput.py [--videos 6] [--frames 150] [--height 720]
-           [--sets textured lowtex droid] [--repeats 2] [--no-lerobot]
+    start-up            the fixed cost of a 1-worker build (a build of one tiny clip: worker
+                        start and imports, pool shutdown, manifest), and the builds' "steady"
+                        ratios with it subtracted (a 4 x 150-frame set decodes in 1-3 s, so the
+                        start-up otherwise weighs as much as the decoding)
+
+Usage: .venv/bin/python bench/build_throughput.py [--videos 4] [--frames 150] [--height 720]
+           [--sets textured lowtex droid] [--repeats 3] [--no-lerobot] [--builds-only]
 """
 
 from __future__ import annotations
@@ -138,7 +144,8 @@ def float_reference(frame, size: int) -> np.ndarray:
 
 
 def resize_psnr(paths: list[Path], size: int, every: int = 15) -> tuple[float, float]:
-    """Mean PSNR (dB) against ``float_reference`` of the new resize (our decoder-side scaling)
+    """Mean PSNR (dB) against ``float_reference`` of the new resize (our decoder-side scaling;
+    DROID's stereo file: of the whole side-by-side frame, not the left view)
     and the old one (cv2 INTER_AREA on full-size RGB), over every ``every``-th frame."""
     import av
     import cv2
@@ -346,19 +353,24 @@ def droid_set(root: Path, frames: int) -> tuple[dict, list[Path]]:
     return entry, paths
 
 
-def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args) -> list[tuple]:
+def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args, startup: tuple[float, float]) -> list[tuple]:
     """Floors and 1-worker builds (new and old resize), interleaved, best of ``--repeats``, by
-    wall clock and by CPU time of this process (a 1-worker build runs here). On a shared,
-    loaded machine the CPU-time ratio is the steadier one: other jobs stretch wall time only."""
+    wall clock and by CPU time (this process and the build's worker process, all threads). On a
+    shared, loaded machine the CPU-time ratio is the steadier one: other jobs stretch wall time
+    only. Steady state: the build's time less the per-build ``startup`` (wall, CPU) seconds."""
     from uniskill_data.video import SHRINK_FLAGS
 
     pairs = {"per_episode": args.per_episode}
     wall: dict[str, float] = {}
     cpu: dict[str, float] = {}
+    steady: dict[str, float] = {}
+    steady_cpu: dict[str, float] = {}
 
-    def keep(key, n, dt, dc):
+    def keep(key, n, dt, dc, fixed=(0.0, 0.0)):
         wall[key] = max(wall.get(key, 0.0), n / dt)
         cpu[key] = max(cpu.get(key, 0.0), n / dc)
+        steady[key] = max(steady.get(key, 0.0), n / max(dt - fixed[0], 1e-9))
+        steady_cpu[key] = max(steady_cpu.get(key, 0.0), n / max(dc - fixed[1], 1e-9))
 
     decode_floor(paths[:1], args.size)  # warm the page cache and the codec
     for _ in range(args.repeats):
@@ -366,26 +378,30 @@ def run_set(name: str, source: Path | dict, paths: list[Path], out: Path, args) 
         keep("old floor", *decode_floor(paths, args.size, old=True))
         keep("our floor", *decode_floor(paths, args.size, flags=SHRINK_FLAGS))
         m, dt = our_build(source, out / "new", 1, pairs, args.size)
-        keep("build", m.totals.frames, dt, our_build.cpu_s)
+        keep("build", m.totals.frames, dt, our_build.cpu_s, startup)
         with old_resize():
             m_old, dt = our_build(source, out / "old", 1, pairs, args.size)
-        keep("old build", m_old.totals.frames, dt, our_build.cpu_s)
+        keep("old build", m_old.totals.frames, dt, our_build.cpu_s, startup)
     new_db, old_db = resize_psnr(paths, args.size)
     names = {
-        "floor": "(a) decode floor: PyAV + libswscale to 256, 1 process",
-        "our floor": "(a'') floor at our flags: + full chroma, accurate rounding",
+        "floor": "(a) decode floor: PyAV + libswscale AREA to 256",
+        "our floor": "(a'') floor at one-step area+full_chroma+accurate_rnd",
         "old floor": "(a') old floor: PyAV + full-size RGB + cv2 INTER_AREA",
         "old build": "(c) build, 1 worker, old resize (cv2 on full-size RGB)",
         "build": "(c) build, 1 worker, decoder-side scaling",
     }
-    dbs = {"floor": None, "our floor": new_db, "old floor": old_db, "old build": old_db, "build": new_db}
-    return [(name, names[k], wall[k], wall[k] / wall["floor"], cpu[k] / cpu["floor"], dbs[k]) for k in names]
+    dbs = {"floor": None, "our floor": None, "old floor": old_db, "old build": old_db, "build": new_db}
+    f = "floor"
+    return [(name, names[k], wall[k], wall[k] / wall[f], cpu[k] / cpu[f], steady[k] / wall[f],
+             steady_cpu[k] / cpu[f], dbs[k]) for k in names]
 
 
 def print_rows(rows: list[tuple]) -> None:
-    print(f"{'set':<9} {'':<58} {'frames/s':>9} {'x (a)':>7} {'x (a) CPU':>10} {'PSNR dB':>8}")
-    for name, what, fr, ratio, cpu_ratio, db in rows:
-        print(f"{name:<9} {what:<58} {fr:9.1f} {ratio:6.2f}x {cpu_ratio:9.2f}x {'' if db is None else f'{db:8.2f}'}")
+    print(f"{'set':<9} {'':<56} {'frames/s':>9} {'x (a)':>7} {'x (a) CPU':>10} "
+          f"{'steady x (a)':>13} {'steady CPU':>11} {'PSNR dB':>8}")
+    for name, what, fr, ratio, cpu_ratio, st, st_cpu, db in rows:
+        print(f"{name:<9} {what:<56} {fr:9.1f} {ratio:6.2f}x {cpu_ratio:9.2f}x {st:12.2f}x {st_cpu:10.2f}x "
+              f"{'' if db is None else f'{db:8.2f}'}")
 
 
 def main() -> None:
@@ -398,9 +414,10 @@ def main() -> None:
     ap.add_argument("--noise", type=int, default=12, help="texture noise amplitude (JPEG size)")
     ap.add_argument("--paper-pairs", type=int, default=30)
     ap.add_argument("--lerobot-pairs", type=int, default=200)
-    ap.add_argument("--repeats", type=int, default=2, help="best of N for the floors and 1-worker builds")
+    ap.add_argument("--repeats", type=int, default=3, help="best of N for the floors, the start-up and 1-worker builds")
     ap.add_argument("--sets", nargs="*", default=["textured", "lowtex", "droid"])
     ap.add_argument("--no-lerobot", action="store_true", help="skip the LeRobotDataset rows")
+    ap.add_argument("--builds-only", action="store_true", help="stop after the per-set build table")
     args = ap.parse_args()
     cores = os.cpu_count() or 1
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # LeRobotDataset reads the local copy only
@@ -414,12 +431,18 @@ def main() -> None:
             sets["lowtex"] = (tmp / "lowtex", make_lowtex_videos(tmp / "lowtex", args.videos, args.frames, args.height))
         if "droid" in args.sets:
             sets["droid"] = droid_set(tmp / "droid", args.frames)
+        startup = startup_seconds(tmp / "startup", args.repeats)
         rows = []
         for name in args.sets:
-            rows += run_set(name, *sets[name], tmp / f"build-{name}", args)
-        print(f"\n1-worker builds against their decode floor, {args.size}px JPEG q90, {cores} cores; PSNR of the "
-              "stored-size RGB against a float reference resize")
+            rows += run_set(name, *sets[name], tmp / f"build-{name}", args, startup)
+        print(f"\n1-worker builds against their decode floor, {args.size}px JPEG q90, {cores} cores, "
+              f"{args.videos} x {args.frames} frames per set; PSNR of the stored-size RGB against a float reference")
+        print(f"per-build start-up (a 1-worker build of one 8-frame 64x36 clip): {startup[0]:.2f} s wall, "
+              f"{startup[1]:.2f} s CPU; 'steady' ratios are with it subtracted; load average now "
+              f"{os.getloadavg()[0]:.1f} on {cores} cores")
         print_rows(rows)
+        if args.builds_only:
+            return
 
         if "textured" in args.sets:
             fa = next(r[2] for r in rows if r[0] == "textured" and r[1].startswith("(a)"))
