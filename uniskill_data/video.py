@@ -6,7 +6,8 @@ Frames come out as a player shows them: the stream's display matrix (rotation si
 phones store portrait video) is applied to every frame. Given a ``SizePlan`` the decoder also
 scales each frame with libswscale on its way from YUV to RGB, so a 720p frame never exists as
 full-size RGB when 256x256 is wanted: 5x cheaper than ``cv2.resize(INTER_AREA)`` on the RGB
-frame, and closer to a float reference (full chroma interpolation, see bench/build_throughput.py).
+frame, and closer to a float reference (each plane area-averaged in 4:4:4, see ``RGBFrames`` and
+bench/build_throughput.py).
 """
 
 from __future__ import annotations
