@@ -137,3 +137,38 @@ def test_depth_panes_join_the_pair_row_when_the_dataset_has_depth(video_dir, tmp
         cls, origin = views[pane]
         assert cls == "2D" and origin.lstrip("/") == f"pairs/video_folder/0/{pane}"
         assert f"/pairs/video_folder/0/{pane}" in paths
+
+
+def _native_threads() -> list[str]:
+    """The names of this process's threads as the kernel sees them: rerun's are native (Rust),
+    invisible to threading.enumerate()."""
+    import os
+
+    names = []
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            names.append(open(f"/proc/self/task/{tid}/comm").read().strip())
+        except FileNotFoundError:  # a thread that ended while we listed them
+            pass
+    return sorted(names)
+
+
+def test_inspect_in_process_leaves_no_threads_behind(two_sources, tmp_path, capsys):
+    """Each in-process `inspect` used to leave 4 rerun threads running (its recording's and its
+    blueprint stream's `RecordingStream` and `ChunkBatcher::c`): the suite piled them up, and the
+    browser test hung behind them. After N calls the process has no more threads than after one."""
+    import threading
+
+    # The first call may start rerun's process-wide runtime (tokio workers, allocator), once.
+    assert main(["inspect", str(two_sources), "--save", str(tmp_path / "0.rrd")]) == 0
+    before, py_before = _native_threads(), len(threading.enumerate())
+    for i in range(1, 4):
+        assert main(["inspect", str(two_sources), "--save", str(tmp_path / f"{i}.rrd"), "--limit", "1"]) == 0
+    after = _native_threads()
+    assert len(after) <= len(before), f"threads before {before}, after 3 more calls {after}"
+    assert len(threading.enumerate()) <= py_before
+    assert not [n for n in after if n.startswith(("RecordingStream", "ChunkBatcher"))], after
+    # And each closed recording is complete: rerun's reader reads the last one whole.
+    views, _, paths = blueprint_views(tmp_path / "3.rrd")
+    assert "frame_t" in views and "/pairs/human_prompt/0/frame_t" in paths
+    capsys.readouterr()

@@ -31,15 +31,22 @@ def run(args: argparse.Namespace) -> int:
 
     if not (args.save or args.spawn or args.serve):
         raise UniskillError("inspect needs --save FILE.rrd, --spawn or --serve")
-    counts = export(args.dataset, args.save, limit=args.limit or None, spawn=args.spawn, serve=args.serve,
-                    source=args.source, episode=args.episode)
     where = f" to {args.save}" if args.save else ""
-    print(f"logged {counts['episodes']} episodes and {counts['pairs']} pairs{where}")
-    if args.serve:
-        print(f"serving at {counts['url']}  (open it with: rerun {counts['url']}); Ctrl-C to stop")
+
+    def report(counts: dict) -> None:
+        print(f"logged {counts['episodes']} episodes and {counts['pairs']} pairs{where}", flush=True)
+
+    def serve_until_interrupted(counts: dict) -> None:  # the recording is closed when this returns
+        report(counts)
+        print(f"serving at {counts['url']}  (open it with: rerun {counts['url']}); Ctrl-C to stop", flush=True)
         try:
             while True:
                 time.sleep(3600)
         except KeyboardInterrupt:
             pass
+
+    counts = export(args.dataset, args.save, limit=args.limit or None, spawn=args.spawn, serve=args.serve,
+                    source=args.source, episode=args.episode, while_served=serve_until_interrupted)
+    if not args.serve:
+        report(counts)
     return 0

@@ -26,7 +26,7 @@ same whether or not ``--source`` / ``--episode`` narrowed the recording. Frames 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from uniskill_data.errors import UniskillError
@@ -176,9 +176,13 @@ def _episode_text(meta: dict, shard: str) -> str:
 
 def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | None = None,
            spawn: bool = False, serve: bool = False, source: str | None = None,
-           episode: str | None = None) -> dict:
+           episode: str | None = None, while_served: Callable[[dict], None] | None = None) -> dict:
     """Log ``dataset`` (narrowed by ``source`` / ``episode``, at most ``limit`` episodes) to the
-    chosen sinks, with the pair blueprint. Returns {episodes, pairs[, url]}."""
+    chosen sinks, with the pair blueprint. Returns {episodes, pairs[, url]}.
+
+    With ``serve``, ``while_served(counts)`` runs while the gRPC server is up (the CLI waits for
+    Ctrl-C in it); the recording is closed when it returns. Every call closes its own recording
+    and its threads before returning, so in-process calls (the tests, a notebook) leave nothing behind."""
     import rerun as rr
 
     manifest, root = load_manifest(dataset)
@@ -188,7 +192,22 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
         what = " ".join(x for x in (f"--source {source}" if source else "", f"--episode {episode}" if episode else "") if x)
         raise UniskillError(f"{what}: no such episode in {root}")
 
+    # A recording of our own, never the global one: it is closed below, whatever happens.
     rec = rr.RecordingStream("uniskill-data", recording_id=str(Path(dataset).resolve()))
+    try:
+        counts = _log_all(rec, manifest, root, first, chosen, save=save, spawn=spawn, serve=serve)
+        if serve and while_served is not None:
+            while_served(counts)
+    finally:
+        _close(rec)
+        del rec
+        _release_closed_recordings()
+    return counts
+
+
+def _log_all(rec, manifest: Manifest, root: Path, first, chosen, *, save, spawn: bool, serve: bool) -> dict:
+    import rerun as rr
+
     # All sinks at once: each of rec.save / spawn / serve_grpc alone *replaces* the others.
     sinks, counts = [], {}
     if save:
@@ -203,7 +222,7 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
         sinks.append(server)
     rec.set_sinks(*sinks)
     # Sent first, so a live viewer lays the data out as it arrives; it goes to every sink.
-    rec.send_blueprint(build_blueprint(_selection(*first) if first else None, [_safe(s.name) for s in manifest.sources]))
+    _send_blueprint(rec, build_blueprint(_selection(*first) if first else None, [_safe(s.name) for s in manifest.sources]))
     log_manifest(rec, manifest, root)
     episodes = pairs = 0
     for n, ep in itertools.chain([first] if first else [], chosen):
@@ -211,6 +230,43 @@ def export(dataset: str | Path, save: str | Path | None = None, *, limit: int | 
         episodes += 1
     counts.update(episodes=episodes, pairs=pairs)
     rec.flush()
-    if not (spawn or serve):
-        rec.disconnect()
     return counts
+
+
+def _send_blueprint(rec, blueprint) -> None:
+    """``rec.send_blueprint(blueprint)``, less its leak: rerun 0.41 builds the blueprint in a
+    stream of its own with an in-memory sink that refers back to that stream, and never closes it,
+    so each call left 2 threads running for good. The same steps as rerun's
+    ``create_in_memory_blueprint``, with the stream closed once its contents are sent."""
+    import rerun as rr
+    from rerun import bindings
+
+    stream = rr.RecordingStream._from_native(bindings.new_blueprint(
+        application_id=rec.get_application_id(), make_default=False, make_thread_default=False, default_enabled=True))
+    try:
+        stream.set_time("blueprint", sequence=0)
+        blueprint.to_blueprint()._log_to_stream(stream)
+        memory = stream.memory_recording()
+        bindings.send_blueprint(memory.storage, True, True, recording=rec.to_native())  # make_active, make_default
+    finally:
+        stream.disconnect()
+
+
+def _close(rec) -> None:
+    """Flush every sink (the .rrd is complete after this), then close them all."""
+    try:
+        rec.flush()
+    finally:
+        rec.disconnect()
+
+
+def _release_closed_recordings() -> None:
+    """End the threads of recordings no Python object refers to any more.
+
+    A dropped ``RecordingStream`` is only moved to the SDK's list of orphaned recordings, which
+    keeps its ``RecordingStream`` and ``ChunkBatcher`` threads alive until the next ``rr.init``
+    (2 threads per recording, 4 per ``inspect`` call in rerun 0.41): a test suite that calls
+    ``inspect`` in-process piled them up. This is the call ``rr.init`` makes for that cleanup."""
+    from rerun import bindings
+
+    bindings.flush_and_cleanup_orphaned_recordings()
