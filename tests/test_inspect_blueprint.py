@@ -4,6 +4,7 @@ pair facts, the episode strip and the dataset views, pointed at the entities the
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from tests.conftest import SHARED_DATA
@@ -68,7 +69,7 @@ def test_recording_carries_the_pair_blueprint(two_sources, tmp_path, capsys):
         "frame_t": ("2D", "/pairs/human_prompt/0/frame_t"),
         "frame_tk": ("2D", "/pairs/human_prompt/0/frame_tk"),
         "pair facts": ("TextDocument", "/pairs/human_prompt/0/info"),
-        "episode strip": ("2D", "/episodes/human_prompt/0/frame"),
+        "episode strip": ("2D", "/episodes/human_prompt/0/strip"),
         "anchors: k (s) at each t": ("TimeSeries", "/pairs/human_prompt/0/k_seconds"),
         "manifest": ("TextDocument", "/dataset/manifest"),
         "k (s) per source": ("BarChart", "/dataset/hist"),
@@ -105,7 +106,7 @@ def test_source_and_episode_narrow_the_recording_and_the_views(two_sources, tmp_
     rrd = tmp_path / "e.rrd"
     assert main(["inspect", str(two_sources), "--save", str(rrd), "--episode", ids["ssv2_clip"]]) == 0
     views, _, paths = blueprint_views(rrd)
-    assert views["episode strip"][1].lstrip("/") == "episodes/ssv2_clip/0/frame"
+    assert views["episode strip"][1].lstrip("/") == "episodes/ssv2_clip/0/strip"
     assert {p.split("/")[2] for p in paths if p.startswith("/pairs/")} == {"ssv2_clip"}
 
 
@@ -172,3 +173,62 @@ def test_inspect_in_process_leaves_no_threads_behind(two_sources, tmp_path, caps
     views, _, paths = blueprint_views(tmp_path / "3.rrd")
     assert "frame_t" in views and "/pairs/human_prompt/0/frame_t" in paths
     capsys.readouterr()
+
+
+def _entity_rows(rrd, path: str) -> list[dict]:
+    """Every row logged to one entity, as {column: value}, static rows marked by "static": True."""
+    from rerun.chunk import RrdReader
+
+    rows = []
+    for chunk in RrdReader(rrd).stream():
+        if chunk.entity_path == path:
+            for row in chunk.to_record_batch().to_pylist():
+                rows.append({**row, "static": chunk.is_static})
+    return rows
+
+
+def test_episode_strip_shows_on_the_pair_timeline_with_the_pair_span(two_sources, tmp_path, capsys):
+    """The strip view used to show the episode's `frame`, which exists only on `time`: on the
+    default `pair` timeline it was blank. The strip is now a static image (so every timeline
+    shows it) whose shares are the episode's own frames in order, with each pair's span boxed on
+    `pair` at the frames it spans."""
+    import cv2
+
+    from uniskill_data.shards.manifest import load_manifest
+    from uniskill_data.shards.reader import iter_shard
+
+    rrd = tmp_path / "strip.rrd"
+    assert main(["inspect", str(two_sources), "--save", str(rrd), "--source", "human_prompt"]) == 0
+    capsys.readouterr()
+    m, root = load_manifest(two_sources)
+    ep = next(e for s in m.shards for e in iter_shard(root / s.path) if e.meta["source"] == "human_prompt")
+    frames = [cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE).astype(np.float32) for b in ep.frames]
+    n = len(frames)
+
+    views, panel, _ = blueprint_views(rrd)
+    assert views["episode strip"][1].lstrip("/") == "episodes/human_prompt/0/strip" and panel["timeline"] == "pair"
+    (image,) = _entity_rows(rrd, "/episodes/human_prompt/0/strip")
+    assert image["static"], "the strip must be static, or the `pair` timeline shows nothing"
+    strip = cv2.imdecode(np.frombuffer(bytes(image["EncodedImage:blob"][0]), np.uint8), cv2.IMREAD_GRAYSCALE)
+    h, width = strip.shape
+    shares = 8
+    assert width % shares == 0 and h == frames[0].shape[0]
+    w = width // shares
+    # Each share shows a frame from its own stretch of the episode: the stored frame it matches
+    # best (of all n) lies in that stretch. The independent reference: the shard's own frames.
+    for s in range(shares):
+        cell = strip[:, s * w:(s + 1) * w].astype(np.float32)
+        cell = cv2.resize(cell, frames[0].shape[::-1])
+        best = int(np.argmin([np.abs(f - cell).mean() for f in frames]))
+        assert s * n / shares - 2 <= best < (s + 1) * n / shares + 2, (s, best, n)
+
+    def x(i: int) -> float:
+        return (i + 0.5) / n * width
+
+    boxes = sorted(_entity_rows(rrd, "/episodes/human_prompt/0/strip/pair"), key=lambda r: r["pair"])
+    assert [b["pair"] for b in boxes] == list(range(len(ep.meta["pairs"]))) and not boxes[0]["static"]
+    for b, (t, j) in zip(boxes, ep.meta["pairs"]):
+        (cx, _), (hx, _) = b["Boxes2D:centers"][0], b["Boxes2D:half_sizes"][0]
+        assert abs((cx - hx) - x(t)) < 0.5 and abs((cx + hx) - x(j)) < 0.5, (t, j, cx, hx)
+    (anchors,) = _entity_rows(rrd, "/episodes/human_prompt/0/strip/anchors")
+    assert sorted(round(p[0], 2) for p in anchors["Points2D:positions"]) == sorted(round(x(t), 2) for t, _ in ep.meta["pairs"])

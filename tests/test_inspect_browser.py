@@ -2,18 +2,21 @@
 Debian's chromium (through playwright, WebGL on SwiftShader) opens it, and the screenshot must
 show the pair row: the stored frames of a pair, frame_t left of frame_tk, found in the pixels by
 template matching against the shard's own JPEGs. The console may hold no error but the
-GPU-adapter fallback. UNISKILL_UPDATE_SCREENSHOT=1 also writes docs/inspect_blueprint.png."""
+GPU-adapter fallback. UNISKILL_UPDATE_SCREENSHOT=1 also writes docs/inspect_blueprint.png.
+
+The viewer, playwright's driver and chromium all run under tests/browser_shots.py, in a process
+tree of its own that this test polls and kills at a wall-clock deadline: whatever hangs there
+fails this test with a message, and never hangs the suite."""
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -25,28 +28,9 @@ from uniskill_data.cli import main
 
 CHROMIUM = Path("/usr/bin/chromium")
 LOCAL = ("127.0.0.1", "localhost")
-DEADLINE_S = 240  # the viewer under SwiftShader on a loaded 2-core machine; about 40 s unloaded
+DEADLINE_S = 240  # the whole browser run, killed at it; 160 s seen with 6 engineers on 2 cores, ~40 s unloaded
 # The only console errors allowed: the viewer finding no WebGPU adapter and falling back to WebGL.
 GPU_FALLBACK = ("adapter", "webgpu")
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_listening(port: int, proc: subprocess.Popen, seconds: float) -> None:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            pytest.fail(f"rerun --web-viewer exited with {proc.returncode}")
-        try:
-            socket.create_connection(("127.0.0.1", port), 0.2).close()
-            return
-        except OSError:
-            time.sleep(0.2)
-    pytest.fail(f"rerun --web-viewer did not listen on 127.0.0.1:{port} within {seconds} s")
 
 
 def _find(screen: np.ndarray, frame: np.ndarray) -> tuple[float, int, int, int]:
@@ -72,6 +56,9 @@ def _pair_row_shown(png: bytes, pairs: list[tuple[np.ndarray, np.ndarray]]) -> t
     seen = []
     for ft, ftk in pairs:
         st, xt, yt, nt = _find(top, ft)
+        if st <= 0.9:  # not this pair: spare the second search (it competes with the browser for CPU)
+            seen.append(f"t {st:.2f}@{xt},{yt}")
+            continue
         sk, xk, yk, nk = _find(top, ftk)
         seen.append(f"t {st:.2f}@{xt},{yt} tk {sk:.2f}@{xk},{yk}")
         if st > 0.9 and sk > 0.9 and xt + nt <= xk and abs(yt - yk) < 0.2 * nt:
@@ -79,13 +66,55 @@ def _pair_row_shown(png: bytes, pairs: list[tuple[np.ndarray, np.ndarray]]) -> t
     return False, "; ".join(seen)
 
 
-@pytest.mark.timeout(420)
-@pytest.mark.skipif(
-    os.environ.get("UNISKILL_BROWSER_TESTS") != "1",
-    reason="real-browser test: run `make test-browser` (UNISKILL_BROWSER_TESTS=1). Inside the full suite it hung "
-    "twice on the 2-core machine (the viewer and playwright's driver at 100% CPU, no chromium left), so it runs "
-    "in a fresh pytest process of its own until that is understood",
-)
+MARK = "UNISKILL_BROWSER_RUN"  # in the environment of every process of one run, the browser's too
+
+
+def _marked(token: str) -> list[int]:
+    """The pids whose environment carries ``MARK=token``: everything the run started, even what
+    left its process group (playwright puts chromium in one of its own) or was orphaned."""
+    needle = f"{MARK}={token}".encode()
+    pids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit() and int(d) != os.getpid():
+            try:
+                if needle in open(f"/proc/{d}/environ", "rb").read().split(b"\0"):
+                    pids.append(int(d))
+            except OSError:  # gone, or not ours to read
+                pass
+    return pids
+
+
+def _kill_run(proc: subprocess.Popen, token: str) -> list[int]:
+    """SIGKILL the run's process group and every marked process, until none is left; returns
+    the pids that were still alive."""
+    left = []
+    for _ in range(20):
+        pids = _marked(token)
+        if proc.poll() is None:
+            pids.append(proc.pid)
+        if not pids:
+            break
+        left += [p for p in pids if p not in left]
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        time.sleep(0.1)
+        proc.poll()  # reap it, so that it leaves /proc
+    proc.wait(10)
+    return left
+
+
+def _lines(path: Path) -> list[str]:
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+@pytest.mark.timeout(DEADLINE_S + 120)
 def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
     if not CHROMIUM.exists():
         pytest.skip(f"{CHROMIUM} is missing: `make test` installs Debian's chromium (scripts/bootstrap.sh)")
@@ -102,71 +131,70 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
         return cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_GRAYSCALE)
 
     pairs = [(gray(first.frames[t]), gray(first.frames[j])) for t, j in first.meta["pairs"]]
-
-    web, grpc = _port(), _port()
-    exe = Path(shutil.which("rerun", path=str(REPO / ".venv" / "bin")) or "rerun")
-    env = dict(os.environ, BROWSER="true", RERUN_ANALYTICS="false")  # it must not open a browser itself
-    cmd = [str(exe), str(rrd), "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(web), "--port", str(grpc)]
-    log = (tmp_path / "rerun.log").open("w")
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-    shots, browser = tmp_path / "shots0", None
-    shown, why, png = False, "no screenshot taken", b""
+    shots, token = tmp_path / "shots", uuid.uuid4().hex
+    shots.mkdir()
+    log = (tmp_path / "browser.log").open("w")
+    # The deadline is the parent's: the run is killed at it, whatever state it is in.
+    start = time.monotonic()
+    end = start + DEADLINE_S
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.browser_shots", str(rrd), str(shots), str(DEADLINE_S)],
+        cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=dict(os.environ, **{MARK: token}),
+    )
+    shown, why, png, seen = False, "no screenshot taken", b"", 0
     try:
-        _wait_listening(web, proc, 30)
-        url = f"http://127.0.0.1:{web}/?renderer=webgl&url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
-        # The browser runs in a process of its own (tests/browser_shots.py), polled here through
-        # the screenshots it writes: a hung browser can then only fail this test, never hang it.
-        for attempt in range(2):  # a browser that died before its first screenshot gets one retry
-            shots = tmp_path / f"shots{attempt}"
-            shots.mkdir()
-            blog = (tmp_path / f"browser{attempt}.log").open("w")
-            browser = subprocess.Popen(
-                [sys.executable, "-m", "tests.browser_shots", url, str(shots), str(DEADLINE_S)],
-                cwd=REPO, stdout=blog, stderr=subprocess.STDOUT, start_new_session=True,
-            )
-            end, seen = time.monotonic() + DEADLINE_S + 60, 0
-            while not shown and time.monotonic() < end:
-                files = sorted(shots.glob("shot-*.png"))
-                for f in files[seen:]:
-                    png = f.read_bytes()
-                    shown, why = _pair_row_shown(png, pairs)
-                    if shown:
-                        break
-                seen = len(files)
+        while not shown and time.monotonic() < end:
+            files = sorted(shots.glob("shot-*.png"))
+            for f in files[seen:]:
+                png = f.read_bytes()
+                shown, why = _pair_row_shown(png, pairs)
                 if shown:
                     break
-                if browser.poll() is not None and seen == len(sorted(shots.glob("shot-*.png"))):
-                    why += f"; the browser process exited with {browser.returncode} (see {blog.name})"
-                    break
-                if seen == 0 and time.monotonic() > end - DEADLINE_S:  # no screenshot in 60 s: hung at start
-                    why = f"no screenshot within 60 s (see {blog.name})"
-                    break
-                time.sleep(1)
-            (shots / "stop").touch()
-            try:
-                browser.wait(30)
-            except subprocess.TimeoutExpired:
-                os.killpg(browser.pid, signal.SIGKILL)
-                browser.wait(10)
-            blog.close()
-            if shown or seen > 0:
+            seen = len(files)
+            if shown or proc.poll() is not None:
                 break
-        if png:
-            (tmp_path / "inspect_blueprint.png").write_bytes(png)
+            time.sleep(0.5)
+        (shots / "stop").touch()
+        elapsed = time.monotonic() - start
+        try:
+            proc.wait(min(20, max(1, end + 10 - time.monotonic())))
+        except subprocess.TimeoutExpired:
+            pass
     finally:
-        for p in (browser, proc):  # the browser (and its driver), the rerun wrapper and its viewer binary
-            if p is not None and p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-            if p is not None:
-                p.wait(10)
+        leftover = _kill_run(proc, token)
         log.close()
-    errors = [json.loads(line) for line in (shots / "errors.jsonl").read_text().splitlines()] if (shots / "errors.jsonl").exists() else []
-    external = [json.loads(line) for line in (shots / "external.jsonl").read_text().splitlines()] if (shots / "external.jsonl").exists() else []
-    if os.environ.get("UNISKILL_UPDATE_SCREENSHOT") == "1" and shown:
+    assert not _marked(token), "processes of the browser run survived SIGKILL"
+    if png:
+        (tmp_path / "inspect_blueprint.png").write_bytes(png)
+    progress = _lines(shots / "progress.jsonl")
+    state = (f"after {elapsed:.0f} s: {', '.join(progress) or 'the viewer never listened'}; {seen} screenshots; "
+             f"exit code {proc.returncode}; killed {len(leftover)} processes; see {log.name} and {shots}")
+    assert shown, f"the pair row never showed a stored pair within {DEADLINE_S} s ({why}); {state}"
+    if os.environ.get("UNISKILL_UPDATE_SCREENSHOT") == "1":
         (REPO / "docs" / "inspect_blueprint.png").write_bytes(png)
-    assert shown, f"the pair row never showed a stored pair within {DEADLINE_S} s ({why}); see {tmp_path}"
+    errors = _lines(shots / "errors.jsonl")
     unexpected = [e for e in errors if not any(w in e.lower() for w in GPU_FALLBACK)]
     assert not unexpected, unexpected
     # What the page asked of the internet (web font, rerun's telemetry, version and examples
     # checks) was answered empty by local_only: nothing left the machine.
-    assert all(u.split("/")[2].split(":")[0] not in LOCAL for u in external)
+    assert all(u.split("/")[2].split(":")[0] not in LOCAL for u in _lines(shots / "external.jsonl"))
+
+
+@pytest.mark.timeout(60)
+def test_a_run_is_killed_whole_even_what_left_its_process_group(tmp_path):
+    """What the deadline does to a hung run: a child that started a grandchild in a session of
+    its own (as playwright starts chromium), both sleeping forever, are both gone afterwards."""
+    token = uuid.uuid4().hex
+    script = ("import subprocess, sys, time; "
+              "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'], start_new_session=True); "
+              "time.sleep(600)")
+    proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True, env=dict(os.environ, **{MARK: token}))
+    deadline = time.monotonic() + 20
+    while len(_marked(token)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pids = _marked(token)
+    assert len(pids) == 2 and proc.pid in pids
+    grandchild = next(p for p in pids if p != proc.pid)
+    assert os.getpgid(grandchild) != proc.pid  # out of the child's group: a killpg alone misses it
+    assert set(_kill_run(proc, token)) == set(pids)
+    assert not _marked(token) and proc.returncode == -signal.SIGKILL

@@ -2,9 +2,12 @@
 
     pair row         frame_t | frame_tk | depth_t | depth_tk   (depth panes only when stored)
     pair facts       pairs/<source>/<n>/info
-    episode strip    the selected episode's frames, and its k per anchor (the anchors, marked
-                     as points on the ``time`` timeline, where pairs are also logged)
+    episode strip    the selected episode as a strip of frames (static, so it shows on every
+                     timeline) with every anchor marked, the current pair's span t..t+k boxed
+                     and, on ``time``, the frame being played; below it, its k per anchor
     dataset          the manifest summary, k and episode-length histograms per source
+    rejects          a tab beside ``dataset``, when the selected episode has stored rejects:
+                     each rejected pair (or frame) with its facts and reason
 
 The pair row shows one episode (the first logged, or ``--episode``): a view over every episode's
 ``frame_t`` would draw them all on top of each other, since each keeps its latest frame.
@@ -19,6 +22,15 @@ PAIR_VIEWS = ("frame_t", "frame_tk")
 DEPTH_VIEWS = ("depth_t", "depth_tk")
 FACTS, STRIP, ANCHORS = "pair facts", "episode strip", "anchors: k (s) at each t"
 MANIFEST, K_HIST, LEN_HIST = "manifest", "k (s) per source", "episode length (s) per source"
+REJECTS = "rejects"
+MAX_REJECT_VIEWS = 6  # the rest stay in the recording, under rejects/
+
+
+@dataclass(frozen=True)
+class Reject:
+    path: str  # rejects/<reason>/<source>/<n>/<i>
+    reason: str
+    label: str  # the view's name, e.g. "scene_cut: 12 to 40"
 
 
 @dataclass(frozen=True)
@@ -28,10 +40,25 @@ class Selection:
     pairs: str  # pairs/<source>/<n>
     episode: str  # episodes/<source>/<n>
     depth: bool
+    rejects: tuple[Reject, ...] = ()
 
 
 def view_names(depth: bool) -> list[str]:
     return [*PAIR_VIEWS, *(DEPTH_VIEWS if depth else ()), FACTS, STRIP, ANCHORS, MANIFEST, K_HIST, LEN_HIST]
+
+
+def _rejects(rejects: tuple[Reject, ...]):
+    import rerun.blueprint as rrb
+
+    cells = [
+        rrb.Vertical(
+            rrb.Spatial2DView(origin=f"{r.path}/image", contents="$origin", name=r.label),
+            rrb.TextDocumentView(origin=f"{r.path}/info", contents="$origin", name=f"{r.label} (facts)"),
+            row_shares=[3, 2],
+        )
+        for r in rejects[:MAX_REJECT_VIEWS]
+    ]
+    return rrb.Grid(*cells, name=REJECTS)
 
 
 def build_blueprint(sel: Selection | None, sources: list[str]):
@@ -60,7 +87,8 @@ def build_blueprint(sel: Selection | None, sources: list[str]):
     )
     k = f"{sel.pairs}/k_seconds"
     strip = rrb.Vertical(
-        rrb.Spatial2DView(origin=f"{sel.episode}/frame", contents="$origin", name=STRIP),
+        # The strip image, its anchor marks, the pair's span and the play cursor (viz/strip.py).
+        rrb.Spatial2DView(origin=f"{sel.episode}/strip", contents="$origin/**", name=STRIP),
         # Points, not a line: each marker is one anchor (x: t on `time`, y: its k in seconds).
         rrb.TimeSeriesView(origin=k, contents="$origin", name=ANCHORS,
                            overrides={k: rr.SeriesPoints(markers="circle", marker_sizes=4.0)}),
@@ -68,7 +96,8 @@ def build_blueprint(sel: Selection | None, sources: list[str]):
         name="episode",
     )
     facts = rrb.TextDocumentView(origin=f"{sel.pairs}/info", contents="$origin", name=FACTS)
-    below = rrb.Horizontal(facts, strip, dataset, column_shares=[1, 2, 2])
+    right = rrb.Tabs(dataset, _rejects(sel.rejects), active_tab="dataset") if sel.rejects else dataset
+    below = rrb.Horizontal(facts, strip, right, column_shares=[1, 2, 2])
     return rrb.Blueprint(
         rrb.Vertical(pair_row, below, row_shares=[1, 1]),
         rrb.TimePanel(timeline="pair"),

@@ -7,6 +7,10 @@ Entity layout (one recording, application id ``uniskill-data``)::
                                      ``time`` (seconds) timelines, JPEG/PNG bytes as stored
     episodes/<source>/<n>/depth      the depth map, when the dataset has one
     episodes/<source>/<n>/info       TextDocument: episode id, camera, embodiment, fps, language
+    episodes/<source>/<n>/strip      the episode strip (viz/strip.py), static: 8 evenly spaced frames
+    episodes/<source>/<n>/strip/anchors  Points2D, static: every pair's anchor along the strip
+    episodes/<source>/<n>/strip/pair     Boxes2D: the pair's span t..t+k, on ``pair`` (and ``time``)
+    episodes/<source>/<n>/strip/cursor   LineStrips2D: the frame shown, on ``frame`` and ``time``
     pairs/<source>/<n>/frame_t       each pair's two frames, on the ``pair`` timeline (and at
     pairs/<source>/<n>/frame_tk      its anchor on ``frame`` and ``time``) ...
     pairs/<source>/<n>/depth_t       ... their depth maps, when the dataset has them ...
@@ -14,13 +18,16 @@ Entity layout (one recording, application id ``uniskill-data``)::
     pairs/<source>/<n>/k_seconds     ... with k as scalars (k_frames too) and the pair's facts
     pairs/<source>/<n>/k_frames
     pairs/<source>/<n>/info
+    rejects/<reason>/<source>/<n>/<i>/image  a pair the filters rejected (t | t+k), or a rejected frame,
+    rejects/<reason>/<source>/<n>/<i>/info   and its facts with the reason; static. Those the build kept
+                                     (``filters.write_rejects: true``: a few per reason and episode)
     dataset/manifest                 TextDocument: the summary of the manifest
     dataset/hist/<source>/k_seconds        BarChart: the k histogram of the source (manifest)
     dataset/hist/<source>/episode_seconds  BarChart: its episode-length histogram
 
 ``<n>`` is the episode's position within its source in the dataset (shard order), so it is the
 same whether or not ``--source`` / ``--episode`` narrowed the recording. Frames are logged as
-``EncodedImage`` with the stored bytes: nothing is decoded or re-encoded.
+``EncodedImage`` with the stored bytes; only the strip and the rejects are images made here.
 """
 
 from __future__ import annotations
@@ -33,9 +40,11 @@ from uniskill_data.errors import UniskillError
 from uniskill_data.shards.manifest import Histogram, Manifest, load_manifest
 from uniskill_data.shards.reader import StoredEpisode, iter_shard
 from uniskill_data.summary import summarize
-from uniskill_data.viz.blueprint import Selection, build_blueprint
+from uniskill_data.viz.blueprint import Reject, Selection, build_blueprint
+from uniskill_data.viz.strip import episode_strip, side_by_side
 
 _MEDIA = {"jpg": "image/jpeg", "png": "image/png"}
+_SPAN, _ANCHOR, _CURSOR = (255, 127, 14), (44, 160, 44), (255, 255, 255)
 _COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 
 
@@ -65,7 +74,20 @@ def select_episodes(manifest: Manifest, root: Path, *, source: str | None = None
 
 def _selection(n: int, ep: StoredEpisode) -> Selection:
     src = _safe(ep.meta["source"])
-    return Selection(f"pairs/{src}/{n}", f"episodes/{src}/{n}", "depth.png" in ep.per_frame)
+    rejects = tuple(Reject(path, reason, label) for path, reason, label, _, _ in stored_rejects(n, ep.meta))
+    return Selection(f"pairs/{src}/{n}", f"episodes/{src}/{n}", "depth.png" in ep.per_frame, rejects)
+
+
+def stored_rejects(n: int, meta: dict) -> Iterator[tuple[str, str, str, int, int | None]]:
+    """(entity folder, reason, label, t, t+k or None) of each reject the build kept with the
+    episode (``filters.rejects``: frame indices for a frame-level reason, [t, t+k] for a pair)."""
+    stored = (meta.get("filters") or {}).get("rejects") or {}
+    src = _safe(meta["source"])
+    for reason in sorted(stored):
+        for i, r in enumerate(stored[reason]):
+            t, j = (int(r[0]), int(r[1])) if isinstance(r, list | tuple) else (int(r), None)
+            label = f"{reason}: frame {t}" if j is None else f"{reason}: {t} to {j}"
+            yield f"rejects/{_safe(reason)}/{src}/{n}/{i}", reason, label, t, j
 
 
 def _bars(hist: Histogram):
@@ -113,13 +135,23 @@ def log_episode(rec, n: int, ep: StoredEpisode, pair_counter: int) -> int:
     def depth_image(i: int):
         return rr.EncodedDepthImage(blob=depth[i], media_type="image/png", meter=65535.0)
 
+    strip = episode_strip(ep.frames)
+    # Static, so the strip shows on every timeline; what moves on it is the pair's span (pair,
+    # time) and the cursor (time, frame).
+    rec.log(f"{base}/strip", rr.EncodedImage(contents=strip.jpeg, media_type="image/jpeg"), static=True)
+    if meta["pairs"]:
+        rec.log(f"{base}/strip/anchors", rr.Points2D([(strip.x(t), strip.height - 4) for t, _ in meta["pairs"]],
+                                                     radii=3.0, colors=_ANCHOR), static=True)
     for i, blob in enumerate(ep.frames):
         rec.set_time("frame", sequence=int(idx[i]))
         rec.set_time("time", duration=float(ts[i]))
         rec.log(f"{base}/frame", rr.EncodedImage(contents=blob, media_type=media))
+        rec.log(f"{base}/strip/cursor", rr.LineStrips2D([[(strip.x(i), 0), (strip.x(i), strip.height)]],
+                                                       radii=1.0, colors=_CURSOR))
         if depth is not None:
             rec.log(f"{base}/depth", depth_image(i))
     rec.reset_time()
+    log_rejects(rec, n, ep)
     for p, (t, j) in enumerate(meta["pairs"]):
         rec.set_time("pair", sequence=pair_counter + p)
         # Also at the anchor's own time, so on `time` the k series marks every anchor of the
@@ -136,15 +168,63 @@ def log_episode(rec, n: int, ep: StoredEpisode, pair_counter: int) -> int:
         rec.log(f"{pbase}/k_seconds", rr.Scalars(k_s))
         rec.log(f"{pbase}/k_frames", rr.Scalars(float(k_f)))
         rec.log(f"{pbase}/info", rr.TextDocument(pair_text(meta, t, j, p), media_type="text/markdown"))
+        rec.log(f"{base}/strip/pair", rr.Boxes2D(mins=[(strip.x(t), 1)], sizes=[(strip.x(j) - strip.x(t), strip.height - 2)],
+                                                 radii=1.5, colors=_SPAN, labels=[f"pair {p + 1}"]))
     rec.reset_time()
     return len(meta["pairs"])
+
+
+def log_rejects(rec, n: int, ep: StoredEpisode) -> None:
+    """The episode's stored rejects, each its own static entity: its image and its facts."""
+    import rerun as rr
+
+    for path, reason, _, t, j in stored_rejects(n, ep.meta):
+        image = side_by_side(ep.frames[t], None if j is None else ep.frames[j])
+        rec.log(f"{path}/image", rr.EncodedImage(contents=image, media_type="image/jpeg"), static=True)
+        rec.log(f"{path}/info", rr.TextDocument(reject_text(ep.meta, t, j, reason), media_type="text/markdown"),
+                static=True)
+
+
+def reject_text(meta: dict, t: int, j: int | None, reason: str) -> str:
+    ts, idx = meta["timestamps"], meta["source_indices"]
+    if j is None:
+        what = [("rejected", f"{reason}: frame {idx[t]} ({ts[t]:.3f} s) is never an anchor or a partner")]
+        return _rows(what + _origin(meta))
+    return _rows([("rejected", f"{reason}: this pair is never drawn"), *_origin(meta), *_span(meta, t, j)])
+
+
+def _origin(meta: dict) -> list[tuple[str, str]]:
+    return [("source", meta["source"]), ("embodiment", meta["embodiment"]), ("episode", meta["episode_id"]),
+            ("camera", meta["camera"])]
+
+
+def _span(meta: dict, t: int, j: int) -> list[tuple[str, str]]:
+    ts, idx = meta["timestamps"], meta["source_indices"]
+    return [("t", f"frame {idx[t]} ({ts[t]:.3f} s)"), ("t+k", f"frame {idx[j]} ({ts[j]:.3f} s)"),
+            ("k", f"{idx[j] - idx[t]} frames, {ts[j] - ts[t]:.3f} s")]
+
+
+def _rows(rows: list[tuple[str, object]]) -> str:
+    return "\n".join(f"- **{k}**: {v}" for k, v in rows)
+
+
+def _filtered(meta: dict) -> str | None:
+    """What the filters rejected of this episode's candidate pairs, when it was built with them."""
+    counts = (meta.get("filters") or {}).get("counts")
+    if not counts:
+        return None
+    by = ", ".join(f"{r} {c}" for r, c in sorted(counts.get("pairs", {}).items()))
+    total = counts.get("candidate_pairs", 0)
+    return f"kept; {total - counts.get('kept_pairs', total)} of {total} candidate pairs rejected" + (f" ({by})" if by else "")
 
 
 def pair_text(meta: dict, t: int, j: int, p: int) -> str:
     """The pair facts: where it comes from and how far apart its frames are."""
     ts, idx = meta["timestamps"], meta["source_indices"]
+    filters = _filtered(meta)
     rows = [
         ("pair", f"{p + 1} of {len(meta['pairs'])} in this episode"),
+        *([("filters", filters)] if filters else []),
         ("source", meta["source"]),
         ("embodiment", meta["embodiment"]),
         ("episode", meta["episode_id"]),
