@@ -96,7 +96,7 @@ def build_blueprint(sel: Selection | None, sources: list[str]):
         name="episode",
     )
     facts = rrb.TextDocumentView(origin=f"{sel.pairs}/info", contents="$origin", name=FACTS)
-    right = rrb.Tabs(dataset, _rejects(sel.rejects), active_tab="dataset") if sel.rejects else dataset
+    right = rrb.Tabs(dataset, _rejects(sel.rejects), active_tab=0) if sel.rejects else dataset
     below = rrb.Horizontal(facts, strip, right, column_shares=[1, 2, 2])
     return rrb.Blueprint(
         rrb.Vertical(pair_row, below, row_shares=[1, 1]),
