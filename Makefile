@@ -14,9 +14,9 @@ demo: setup
 test: setup
 	@$(PY) -m pytest -q
 
-## The real-browser test of the Rerun view (Debian's chromium through playwright), in a fresh process.
+## The real-browser test of the Rerun view alone (Debian's chromium through playwright; make test runs it too).
 test-browser: setup
-	@UNISKILL_BROWSER_TESTS=1 $(PY) -m pytest -q tests/test_inspect_browser.py
+	@$(PY) -m pytest -q tests/test_inspect_browser.py
 
 ## Re-resolve requirements.lock from pyproject.toml (needs network to PyPI).
 lock: setup

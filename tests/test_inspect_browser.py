@@ -28,9 +28,20 @@ from uniskill_data.cli import main
 
 CHROMIUM = Path("/usr/bin/chromium")
 LOCAL = ("127.0.0.1", "localhost")
-DEADLINE_S = 240  # the whole browser run, killed at it; 160 s seen with 6 engineers on 2 cores, ~40 s unloaded
+# The whole browser run, killed at it. Seen: ~40 s unloaded; 160-260 s with six engineers'
+# builds and tests on the 2 cores (load 12-19), most of it the viewer taking in the recording.
+DEADLINE_S = 300
 # The only console errors allowed: the viewer finding no WebGPU adapter and falling back to WebGL.
 GPU_FALLBACK = ("adapter", "webgpu")
+
+
+def _screen(png: bytes):
+    """The screenshot in grey at half its size: the searches below cost a quarter (they compete
+    with the browser for the CPU), and a 64-px frame shown at ~200 px is still plain to see."""
+    import cv2
+
+    screen = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
+    return cv2.resize(screen, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
 
 
 def _find(screen: np.ndarray, frame: np.ndarray) -> tuple[float, int, int, int]:
@@ -38,8 +49,8 @@ def _find(screen: np.ndarray, frame: np.ndarray) -> tuple[float, int, int, int]:
     import cv2
 
     best = (-1.0, 0, 0, 0)
-    for size in range(48, min(screen.shape[:2]), 4):
-        tpl = cv2.resize(frame, (size, size), interpolation=cv2.INTER_LINEAR)
+    for size in range(24, min(screen.shape[:2]), 2):
+        tpl = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
         res = cv2.matchTemplate(screen, tpl, cv2.TM_CCOEFF_NORMED)
         _, score, _, (x, y) = cv2.minMaxLoc(res)
         if score > best[0]:
@@ -47,11 +58,27 @@ def _find(screen: np.ndarray, frame: np.ndarray) -> tuple[float, int, int, int]:
     return best
 
 
-def _pair_row_shown(png: bytes, pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[bool, str]:
-    """Whether some pair's frame_t and frame_tk are both on screen, side by side, t on the left."""
+def _strip_shown(png: bytes, strip: np.ndarray) -> float:
+    """How well the episode strip (as the recording holds it) is found in the lower half of the
+    screen, at any display width: the best normalised correlation, 0..1."""
     import cv2
 
-    screen = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
+    screen = _screen(png)
+    low = screen[screen.shape[0] // 3 :]
+    h, w = strip.shape
+    best = -1.0
+    for width in range(48, min(low.shape[1], w * 3), 4):
+        height = round(h * width / w)
+        if height < 6 or height >= low.shape[0]:
+            continue
+        tpl = cv2.resize(strip, (width, height), interpolation=cv2.INTER_AREA)
+        best = max(best, float(cv2.minMaxLoc(cv2.matchTemplate(low, tpl, cv2.TM_CCOEFF_NORMED))[1]))
+    return best
+
+
+def _pair_row_shown(png: bytes, pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[bool, str]:
+    """Whether some pair's frame_t and frame_tk are both on screen, side by side, t on the left."""
+    screen = _screen(png)
     top = screen[: screen.shape[0] // 2]  # the pair row is the upper half of the layout
     seen = []
     for ft, ftk in pairs:
@@ -110,6 +137,13 @@ def _kill_run(proc: subprocess.Popen, token: str) -> list[int]:
     return left
 
 
+def _strip_rows(rrd: Path) -> list[tuple[str, bytes]]:
+    from rerun.chunk import RrdReader
+
+    return [(c.entity_path, bytes(c.to_record_batch().column("EncodedImage:blob").to_pylist()[0][0]))
+            for c in RrdReader(rrd).stream() if c.entity_path.endswith("/strip")]
+
+
 def _lines(path: Path) -> list[str]:
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
@@ -123,14 +157,18 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
     from uniskill_data.shards.reader import iter_shard
 
     rrd = tmp_path / "view.rrd"
-    assert main(["inspect", str(two_sources), "--save", str(rrd)]) == 0
     m, root = load_manifest(two_sources)
     first = next(iter_shard(root / m.shards[0].path))  # the episode the pair views follow
+    # Only its source: half the data for the viewer to take in, the same layout and pair views.
+    assert main(["inspect", str(two_sources), "--save", str(rrd), "--source", first.meta["source"]]) == 0
 
     def gray(blob: bytes) -> np.ndarray:
         return cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_GRAYSCALE)
 
     pairs = [(gray(first.frames[t]), gray(first.frames[j])) for t, j in first.meta["pairs"]]
+    src = first.meta["source"]
+    (strip_row,) = [r for r in _strip_rows(rrd) if r[0] == f"/episodes/{src}/0/strip"]
+    strip = gray(strip_row[1])
     shots, token = tmp_path / "shots", uuid.uuid4().hex
     shots.mkdir()
     log = (tmp_path / "browser.log").open("w")
@@ -170,6 +208,9 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
     state = (f"after {elapsed:.0f} s: {', '.join(progress) or 'the viewer never listened'}; {seen} screenshots; "
              f"exit code {proc.returncode}; killed {len(leftover)} processes; see {log.name} and {shots}")
     assert shown, f"the pair row never showed a stored pair within {DEADLINE_S} s ({why}); {state}"
+    # The episode strip is not blank on the `pair` timeline (it was: its frames were only on `time`).
+    score = _strip_shown(png, strip)
+    assert score > 0.7, f"the episode strip is not on screen (best match {score:.2f}); see {tmp_path}"
     if os.environ.get("UNISKILL_UPDATE_SCREENSHOT") == "1":
         (REPO / "docs" / "inspect_blueprint.png").write_bytes(png)
     errors = _lines(shots / "errors.jsonl")
