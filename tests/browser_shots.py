@@ -9,10 +9,10 @@ SECONDS pass. OUTDIR/progress.jsonl says how far it got (for the parent's failur
 
 Nothing of it runs in the pytest process: a chromium that dies under SwiftShader can leave
 playwright's driver and the viewer spinning forever, and nothing inside the test process could
-then interrupt them (pytest-timeout's signal never fired). The parent (tests/test_inspect_browser.py)
-polls these files against a wall-clock deadline and kills every process this one started: they
-all carry its marker in their environment, the browser too (playwright starts it in a process
-group of its own, so a group kill alone would miss it)."""
+then interrupt them (pytest-timeout's signal never fired). It runs under tests/browser_watchdog.py,
+which kills every process of the run at its deadline (they all carry the run's marker in their
+environment, the browser too: playwright starts it in a process group of its own, so a group
+kill alone would miss it); the test (tests/test_inspect_browser.py) polls these files."""
 
 from __future__ import annotations
 
@@ -57,8 +57,9 @@ def serve(rrd: Path, out: Path) -> tuple[subprocess.Popen, str]:
     exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun"
     env = dict(os.environ, BROWSER="true", RERUN_ANALYTICS="false")  # it must not open a browser itself
     cmd = [exe, str(rrd), "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(web), "--port", str(grpc)]
-    proc = subprocess.Popen(cmd, stdout=(out / "rerun.log").open("w"), stderr=subprocess.STDOUT, env=env)
-    _wait_listening(web, proc, 60)
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=(out / "rerun.log").open("w"),
+                            stderr=subprocess.STDOUT, env=env)
+    _wait_listening(web, proc, 120)
     return proc, f"http://127.0.0.1:{web}/?renderer=webgl&url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
 
 

@@ -5,14 +5,15 @@ template matching against the shard's own JPEGs. The console may hold no error b
 GPU-adapter fallback. UNISKILL_UPDATE_SCREENSHOT=1 also writes docs/inspect_blueprint.png.
 
 The viewer, playwright's driver and chromium all run under tests/browser_shots.py, in a process
-tree of its own that this test polls and kills at a wall-clock deadline: whatever hangs there
-fails this test with a message, and never hangs the suite."""
+tree of its own that tests/browser_watchdog.py kills whole at a wall-clock deadline (a process
+that only sleeps and kills, so the deadline holds even if this one is starved or stuck), and
+that this test polls and kills at its own deadline too: whatever hangs there fails this test
+with a message, and never hangs the suite."""
 
 from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.browser_watchdog import kill_marked, marked
 from tests.conftest import REPO
 from tests.test_inspect_blueprint import two_sources  # noqa: F401 - the fixture, shared
 from uniskill_data.cli import main
@@ -93,50 +95,6 @@ def _pair_row_shown(png: bytes, pairs: list[tuple[np.ndarray, np.ndarray]]) -> t
     return False, "; ".join(seen)
 
 
-MARK = "UNISKILL_BROWSER_RUN"  # in the environment of every process of one run, the browser's too
-
-
-def _marked(token: str) -> list[int]:
-    """The pids whose environment carries ``MARK=token``: everything the run started, even what
-    left its process group (playwright puts chromium in one of its own) or was orphaned."""
-    needle = f"{MARK}={token}".encode()
-    pids = []
-    for d in os.listdir("/proc"):
-        if d.isdigit() and int(d) != os.getpid():
-            try:
-                if needle in open(f"/proc/{d}/environ", "rb").read().split(b"\0"):
-                    pids.append(int(d))
-            except OSError:  # gone, or not ours to read
-                pass
-    return pids
-
-
-def _kill_run(proc: subprocess.Popen, token: str) -> list[int]:
-    """SIGKILL the run's process group and every marked process, until none is left; returns
-    the pids that were still alive."""
-    left = []
-    for _ in range(20):
-        pids = _marked(token)
-        if proc.poll() is None:
-            pids.append(proc.pid)
-        if not pids:
-            break
-        left += [p for p in pids if p not in left]
-        for pid in pids:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        time.sleep(0.1)
-        proc.poll()  # reap it, so that it leaves /proc
-    proc.wait(10)
-    return left
-
-
 def _strip_rows(rrd: Path) -> list[tuple[str, bytes]]:
     from rerun.chunk import RrdReader
 
@@ -172,12 +130,14 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
     shots, token = tmp_path / "shots", uuid.uuid4().hex
     shots.mkdir()
     log = (tmp_path / "browser.log").open("w")
-    # The deadline is the parent's: the run is killed at it, whatever state it is in.
+    # Two deadlines: the watchdog's (a process that only sleeps and kills, so it holds whatever
+    # state this process is in) and, a little later, this test's own.
     start = time.monotonic()
-    end = start + DEADLINE_S
+    end = start + DEADLINE_S + 30
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.browser_shots", str(rrd), str(shots), str(DEADLINE_S)],
-        cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=dict(os.environ, **{MARK: token}),
+        [sys.executable, "-m", "tests.browser_watchdog", token, str(DEADLINE_S),
+         sys.executable, "-m", "tests.browser_shots", str(rrd), str(shots), str(DEADLINE_S)],
+        cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
     )
     shown, why, png, seen = False, "no screenshot taken", b"", 0
     try:
@@ -199,9 +159,10 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
         except subprocess.TimeoutExpired:
             pass
     finally:
-        leftover = _kill_run(proc, token)
+        leftover = kill_marked(token, proc)
+        proc.wait(10)
         log.close()
-    assert not _marked(token), "processes of the browser run survived SIGKILL"
+    assert not marked(token), "processes of the browser run survived SIGKILL"
     if png:
         (tmp_path / "inspect_blueprint.png").write_bytes(png)
     progress = _lines(shots / "progress.jsonl")
@@ -222,20 +183,24 @@ def test_web_viewer_shows_the_pair_row(two_sources, tmp_path):  # noqa: F811
 
 
 @pytest.mark.timeout(60)
-def test_a_run_is_killed_whole_even_what_left_its_process_group(tmp_path):
-    """What the deadline does to a hung run: a child that started a grandchild in a session of
-    its own (as playwright starts chromium), both sleeping forever, are both gone afterwards."""
+def test_the_watchdog_kills_a_hung_run_whole_even_what_left_its_process_group(tmp_path):
+    """What the deadline does to a hung run, with nobody else acting: the watchdog's child
+    started a grandchild in a session of its own (as playwright starts chromium), both sleep
+    forever; after the watchdog's 3 s both are gone and it exits with 124."""
     token = uuid.uuid4().hex
     script = ("import subprocess, sys, time; "
               "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'], start_new_session=True); "
               "time.sleep(600)")
-    proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True, env=dict(os.environ, **{MARK: token}))
+    watchdog = subprocess.Popen([sys.executable, "-m", "tests.browser_watchdog", token, "3", sys.executable, "-c", script],
+                                cwd=REPO, start_new_session=True)
     deadline = time.monotonic() + 20
-    while len(_marked(token)) < 2 and time.monotonic() < deadline:
+    while len(marked(token)) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
-    pids = _marked(token)
-    assert len(pids) == 2 and proc.pid in pids
-    grandchild = next(p for p in pids if p != proc.pid)
-    assert os.getpgid(grandchild) != proc.pid  # out of the child's group: a killpg alone misses it
-    assert set(_kill_run(proc, token)) == set(pids)
-    assert not _marked(token) and proc.returncode == -signal.SIGKILL
+    pids = marked(token)
+    assert len(pids) == 2 and watchdog.pid not in pids
+    assert len({os.getpgid(p) for p in pids}) == 2, "the grandchild left the child's group: a killpg alone misses it"
+    try:
+        assert watchdog.wait(30) == 124
+        assert not marked(token), marked(token)
+    finally:
+        kill_marked(token, watchdog)
