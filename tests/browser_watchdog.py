@@ -4,10 +4,11 @@ Runs CMD with ``UNISKILL_BROWSER_RUN=TOKEN`` in its environment (which every pro
 inherits, chromium included) and, if it has not ended after SECONDS, SIGKILLs every process that
 carries the marker; then exits with CMD's code (or 124 after a kill).
 
-Why a process of its own: in a loaded full-suite run the browser part hung (playwright's driver
-and the viewer spinning at 95% CPU each, chromium never up) and the test process, starved or
-stuck, did not act on its own deadline for 17 minutes. This watchdog only sleeps and kills, so
-the run it guards ends on time whatever state the test process is in."""
+Why a process of its own: in a full-suite run the browser part hung (playwright's driver and the
+viewer spinning at 95% CPU each) and the test process did not act on its own deadline for 17
+minutes: all of them ran SCHED_FIFO (see ``normal_scheduling``). This watchdog runs SCHED_OTHER,
+starts the run so, and only sleeps and kills, so the run ends on time whatever state the test
+process is in."""
 
 from __future__ import annotations
 
@@ -57,7 +58,18 @@ def kill_marked(token: str, also: subprocess.Popen | None = None) -> list[int]:
     return left
 
 
+def normal_scheduling() -> None:
+    """Back to SCHED_OTHER (always allowed). libsvtav1, PyAV's AV1 encoder (lerobot's default),
+    switches the calling thread to SCHED_FIFO when run as root, and every process started from
+    it inherits that: the suite's AV1 tests left the pytest process FIFO, so the viewer and
+    playwright's driver spun as real-time tasks on both cores and nothing else of the same
+    priority (this watchdog, the browser, the test process) ever ran again. This was the hang."""
+    if hasattr(os, "sched_setscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def main(token: str, seconds: float, cmd: list[str]) -> int:
+    normal_scheduling()  # before anything is started: the run inherits it
     env = dict(os.environ, **{MARK: token})
     proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
     try:

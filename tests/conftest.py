@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from fractions import Fraction
 from pathlib import Path
 
@@ -10,6 +11,17 @@ import pytest
 from tests.fixtures.videos import write_video
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True)
+def _normal_scheduling():
+    """libsvtav1 (PyAV's AV1 encoder, lerobot's default) switches the calling thread to
+    SCHED_FIFO when run as root; every process the suite started afterwards inherited it, and two
+    spinning real-time children on 2 cores starved the machine, the test's own deadlines included
+    (the browser test's hang). Each test gets the normal policy back."""
+    yield
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 

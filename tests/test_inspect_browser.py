@@ -204,3 +204,34 @@ def test_the_watchdog_kills_a_hung_run_whole_even_what_left_its_process_group(tm
         assert not marked(token), marked(token)
     finally:
         kill_marked(token, watchdog)
+
+
+@pytest.mark.timeout(60)
+def test_the_run_starts_with_normal_scheduling_after_an_av1_encode(tmp_path):
+    """The cause of the hang: lerobot's AV1 encoder (libsvtav1 through PyAV) leaves the calling
+    thread SCHED_FIFO as root, and the browser run inherited it. The watchdog starts the run
+    SCHED_OTHER whatever this process's policy is."""
+    import av
+
+    from tests.browser_watchdog import normal_scheduling
+
+    with av.open(str(tmp_path / "a.mp4"), "w") as out:
+        s = out.add_stream("libsvtav1", rate=10, options={"preset": "12", "svtav1-params": "log-level=0"})
+        s.width, s.height, s.pix_fmt = 64, 64, "yuv420p"
+        for i in range(3):
+            f = av.VideoFrame.from_ndarray(np.zeros((64, 64, 3), np.uint8), format="rgb24")
+            f.pts = i
+            for p in s.encode(f):
+                out.mux(p)
+        for p in s.encode():
+            out.mux(p)
+    fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
+    try:
+        code = "import os; print(os.sched_getscheduler(0))"
+        child = subprocess.run([sys.executable, "-m", "tests.browser_watchdog", uuid.uuid4().hex, "30",
+                                sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=50)
+        assert child.stdout.strip() == str(os.SCHED_OTHER), (fifo, child.stdout, child.stderr[-500:])
+    finally:
+        normal_scheduling()
+    if not fifo:
+        pytest.skip("this libsvtav1 (or a non-root user) left the scheduling alone: the run was not at risk")
