@@ -16,7 +16,7 @@ from uniskill_data import __version__
 from uniskill_data.errors import UniskillError
 
 # Module names under uniskill_data.cli, in the order `--help` lists them.
-COMMANDS = ["build", "validate", "info", "inspect", "cache", "robosuite", "train", "skills"]
+COMMANDS = ["build", "validate", "info", "inspect", "cache", "robosuite", "train", "skills", "eval"]
 
 
 class Parser(argparse.ArgumentParser):
