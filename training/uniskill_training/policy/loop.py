@@ -108,11 +108,14 @@ def train_policy(demos: list[str | Path], out: str | Path, *, skills: str | Path
     j = cfg.jitter
     jitter = (v2.ColorJitter(brightness=j.brightness, contrast=j.contrast, saturation=j.saturation, hue=j.hue)
               if cfg.augment and cfg.conditioning == "skill" else None)
-    step = 0
+    step = int(state["step"]) if state is not None else 0
+    loader = torch.utils.data.DataLoader(
+        data, batch_size=cfg.batch_size, sampler=ResumableSampler(len(data), cfg.seed, start=step * cfg.batch_size),
+        num_workers=cfg.num_workers, multiprocessing_context="forkserver" if cfg.num_workers else None)
+    batches = iter(loader)  # draws its worker seed from torch's RNG: before that RNG is restored
     if state is not None:
         opt.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
-        step = int(state["step"])
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
     _truncate_metrics(out / "metrics.jsonl", step)
@@ -127,14 +130,8 @@ def train_policy(demos: list[str | Path], out: str | Path, *, skills: str | Path
             "isd_size": getattr(model, "isd_size", None),
         }, cfg.keep_checkpoints)
 
-    loader = torch.utils.data.DataLoader(
-        data, batch_size=cfg.batch_size, sampler=ResumableSampler(len(data), cfg.seed, start=step * cfg.batch_size),
-        num_workers=cfg.num_workers, multiprocessing_context="forkserver" if cfg.num_workers else None,
-        persistent_workers=False)
-
     # -- the loop ------------------------------------------------------------------------------------
     bar = tqdm(total=cfg.max_steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True)
-    batches = iter(loader)
     losses, wait, busy, samples = [], 0.0, 0.0, 0
     model.train()
     while step < cfg.max_steps:

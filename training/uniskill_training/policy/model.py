@@ -152,6 +152,13 @@ class ConditionedPolicy(nn.Module):
         loss, _ = self.policy.forward(self.policy_batch(batch, jitter))
         return loss
 
+    @torch.no_grad()
+    def predict_chunk(self, policy_batch: dict, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """The normalised action chunk for a ``policy_batch`` (offline, no queues)."""
+        b = dict(policy_batch)
+        b["observation.images"] = torch.stack([b[k] for k in self.policy.config.image_features], dim=-4)
+        return self.policy.diffusion.generate_actions(b, noise=noise)
+
     # -- acting ----------------------------------------------------------------------------------
     def reset(self) -> None:
         self.policy.reset()
