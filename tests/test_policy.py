@@ -112,7 +112,7 @@ def test_goal_and_skill_partner_are_the_frame_k_ahead_clamped_to_the_last(tmp_pa
         t, n = int(item["frame_index"]), lengths[int(item["episode_index"])]
         marker = lambda x: [int(round(float(f.mean()) * 255 / 4)) for f in x]  # noqa: E731
         assert marker(item["image"]) == [max(t - 1, 0), t]
-        assert marker(item["partner"]) == [min(t - 1 + 20, n - 1), min(t + 20, n - 1)]
+        assert marker(item["partner"]) == [min(max(t - 1, 0) + 20, n - 1), min(t + 20, n - 1)]
         assert item["state"][:, 0].tolist() == [max(t - 1, 0), t]
         seen.add(min(t + 20, n - 1) == n - 1)
     assert seen == {True, False}  # both the clamped and the plain case were checked
@@ -195,3 +195,32 @@ def test_skill_conditioning_without_a_skill_run_is_clear(demos, tmp_path):
     with pytest.raises(TrainError, match="not a LeRobot dataset"):
         train_policy([tmp_path], tmp_path / "q", config="policy_tiny", overrides=POLICY_MICRO, max_steps=1,
                      conditioning="goal", progress=False)
+
+
+@pytest.mark.timeout(600)
+def test_skills_table_fast_path_gives_the_online_z(demos, tmp_path):
+    """``skills extract RUN DEMOS`` then ``train policy --skills-table``: the z the policy trains on
+    equals the frozen ISD's un-augmented z of the same frames (k = 20, clamped at the end)."""
+    from uniskill_data.cli import main
+    from uniskill_training.policy.data import DemoWindows, SkillTable
+    from uniskill_training.policy.loop import load_policy
+
+    table = tmp_path / "z.parquet"
+    assert main(["-q", "skills", "extract", str(demos / "skills"), str(demos / "lift_panda"), "--out", str(table),
+                 "--k-frames", "20"]) == 0
+    _train(demos, tmp_path / "online", 1, "augment=false")
+    model, _ = load_policy(tmp_path / "online")
+    windows = DemoWindows([demos / "lift_panda"], model.cfg, SkillTable([table], 20))
+    items = [windows[i] for i in (0, 17, len(windows) - 1)]
+    batch = torch.utils.data.default_collate(items)
+    online = model.skills(batch["image"].flatten(0, 1), batch["partner"].flatten(0, 1))
+    torch.testing.assert_close(batch["skill"].flatten(0, 1), online, atol=1e-5, rtol=1e-4)
+    from uniskill_training.errors import TrainError
+    from uniskill_training.policy.loop import train_policy
+
+    with pytest.raises(TrainError, match="augment=false"):
+        train_policy([demos / "lift_panda"], tmp_path / "x", skill_tables=[table], config="policy_tiny",
+                     overrides=POLICY_MICRO, max_steps=1, progress=False)
+    out = train_policy([demos / "lift_panda"], tmp_path / "fast", skill_tables=[table], config="policy_tiny",
+                       overrides=POLICY_MICRO + ["augment=false"], max_steps=1, progress=False)
+    assert out["step"] == 1

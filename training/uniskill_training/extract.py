@@ -54,13 +54,20 @@ def partners(index: np.ndarray, offset: float) -> np.ndarray:
     return np.minimum(j, len(index) - 1)
 
 
-def clips(path: str | Path, with_depth: bool, size: int = 256) -> Iterator[Clip]:
-    """Episodes of a manifest (its stored frames) or of videos (each frame resized to ``size``
+def clips(path: str | Path, with_depth: bool, size: int = 256, camera: str | None = None) -> Iterator[Clip]:
+    """Episodes of a manifest (its stored frames), of a LeRobot dataset (``camera``, default its
+    first; rows are keyed by the folder's name, ``episode_NNNNNN`` and the frame index, which is
+    how ``train policy --skills-table`` finds them) or of videos (each frame resized to ``size``
     as it is decoded, squashed as the build's default does, so a long video never sits in memory
     at full size)."""
     path = Path(path)
     if path.is_dir() and (path / "manifest.json").exists() or path.name == "manifest.json":
         yield from _manifest_clips(path, with_depth)
+        return
+    from uniskill_training.policy.data import is_lerobot_dataset
+
+    if is_lerobot_dataset(path):
+        yield from _lerobot_clips(path, with_depth, size, camera)
         return
     if with_depth:
         raise TrainError(f"{path}: videos have no depth maps and this run's ISD uses depth (isd.depth=true); "
@@ -88,6 +95,19 @@ def clips(path: str | Path, with_depth: bool, size: int = 256) -> Iterator[Clip]
         yield Clip(meta, frames, np.arange(len(frames)), ts)
 
 
+def _lerobot_clips(path: Path, with_depth: bool, size: int, camera: str | None) -> Iterator[Clip]:
+    from uniskill_training.policy.data import lerobot_episodes
+
+    if with_depth:
+        raise TrainError(f"{path}: this run's ISD uses depth (isd.depth=true) and a LeRobot dataset is read for its "
+                         "RGB frames: build it with depth: and extract from the manifest")
+    for e, frames, info in lerobot_episodes(path, camera):
+        # frames stay at the dataset's size: to_tensors resizes them as the policy's online path does
+        meta = {"episode_id": f"episode_{e:06d}", "source": path.name, "embodiment": info["robot_type"] or "unknown",
+                "camera": info["camera"], "language": info["language"]}
+        yield Clip(meta, frames, np.arange(len(frames)), info["timestamps"])
+
+
 def _manifest_clips(path: Path, with_depth: bool) -> Iterator[Clip]:
     from uniskill_data.shards.manifest import load_manifest
     from uniskill_data.shards.reader import iter_shard
@@ -111,7 +131,7 @@ def _manifest_clips(path: Path, with_depth: bool) -> Iterator[Clip]:
 
 @torch.no_grad()
 def extract(run: str | Path, input_path: str | Path, out: str | Path, *, k_frames: int | None = None,
-            k_seconds: float | None = None, batch_size: int = 64, device: str = "cpu") -> dict:
+            k_seconds: float | None = None, batch_size: int = 64, device: str = "cpu", camera: str | None = None) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -124,7 +144,7 @@ def extract(run: str | Path, input_path: str | Path, out: str | Path, *, k_frame
                                                 "t", "t_partner", "timestamp")}
     zs: list[np.ndarray] = []
     episodes = 0
-    for clip in clips(input_path, cfg.isd.depth, cfg.data.image_size):
+    for clip in clips(input_path, cfg.isd.depth, cfg.data.image_size, camera):
         key = clip.index if k_frames is not None else clip.timestamps
         j = partners(key, k_frames if k_frames is not None else k_seconds)
         for lo in range(0, len(j), batch_size):

@@ -24,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     e = what.add_parser("extract", help="z for every frame: pairs (I_t, I_min(t+k, last)), one parquet row per frame")
     e.add_argument("run", help="a run folder of `uniskill-data train skills`")
-    e.add_argument("input", help="a built dataset (dir or manifest.json), a video file or a folder of videos")
+    e.add_argument("input", help="a built dataset (dir or manifest.json), a LeRobot dataset, a video file or a folder of videos")
+    e.add_argument("--camera", help="with a LeRobot dataset: its image key (default: its first camera)")
     e.add_argument("--out", required=True, type=output_file(".parquet"), metavar="SKILLS.parquet")
     k = e.add_mutually_exclusive_group()
     k.add_argument("--k-frames", type=positive_int, metavar="N", help="k in source frames (default 20, the paper's)")
@@ -55,7 +56,7 @@ def run_extract(args: argparse.Namespace) -> int:
     from uniskill_training.extract import extract
 
     out = extract(args.run, args.input, args.out, k_frames=args.k_frames, k_seconds=args.k_seconds,
-                  batch_size=args.batch_size, device=args.device)
+                  batch_size=args.batch_size, device=args.device, camera=args.camera)
     print(f"extracted {out['rows']} frames of {out['episodes']} episodes -> {out['out']}")
     return 0
 

@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demos", nargs="+", required=True, metavar="DIR", help="LeRobot datasets (robosuite-demos output)")
     p.add_argument("--skills", metavar="RUN", help="trained skill run whose frozen ISD makes z (needed for skill conditioning)")
     p.add_argument("--out", required=True, metavar="POLICY", help="policy folder: config.yaml, metrics.jsonl, checkpoints/")
+    p.add_argument("--skills-table", nargs="+", default=[], metavar="SKILLS.parquet",
+                   help="z precomputed by `skills extract RUN DEMOS --k-frames 20` (one per demo folder): the fast path, "
+                        "with augment=false; --skills defaults to the run that made them")
     p.add_argument("--conditioning", choices=("skill", "goal"), help="skill (UniSkill, default) or goal (the GCBC baseline)")
     p.add_argument("--config", metavar="FILE", help="policy config YAML or a name in training/configs (policy_tiny, "
                    "policy_paper); default: POLICY's own config when resuming, else policy_paper")
@@ -56,6 +59,6 @@ def run_policy(args: argparse.Namespace) -> int:
 
     out = train_policy(args.demos, args.out, skills=args.skills, config=args.config, overrides=args.overrides,
                        max_steps=args.max_steps, device=args.device, conditioning=args.conditioning,
-                       progress=not args.quiet)
+                       skill_tables=args.skills_table, progress=not args.quiet)
     print(f"trained   {out['policy']} to step {out['step']}\ncheckpoint {out['checkpoint']}")
     return 0

@@ -4,7 +4,8 @@
 Each sample, at frame t of a demo:
 - ``image``: the camera at the observation steps t-S+1 .. t, float [0, 1] (S, 3, H, W);
 - ``partner``: the camera k frames after each observation step, I_min(t+k, last) (lerobot clamps
-  a query past the episode's end to its last frame, as the paper's appendix C asks). It makes z
+  a query past the episode's end to its last frame, as the paper's appendix C asks). An
+  observation step before the episode's start is frame 0 repeated, and so is its partner, frame k. It makes z
   (skill conditioning) or is the goal image (GCBC, hindsight relabelling with the same k that
   inference uses: "all other aspects identical");
 - ``state`` (S, D), ``action`` (horizon, A) from t-S+1 on, and ``action_is_pad``.
@@ -52,10 +53,71 @@ def open_demos(root: str | Path, cfg: PolicyConfig):
     return ds, fps
 
 
+def lerobot_episodes(root: str | Path, camera: str | None = None, episodes: list[int] | None = None):
+    """(episode index, uint8 (H, W, 3) frames, info) of a LeRobot dataset's ``camera`` (default: its
+    first camera), read by lerobot's own LeRobotDataset. For prompts and ``skills extract``."""
+    from uniskill_data.robosuite.record import import_lerobot_dataset
+
+    root = Path(root)
+    ds = import_lerobot_dataset()(f"local/{root.name}", root=root)
+    cams = sorted(k for k, f in ds.meta.features.items() if f.get("dtype") in ("video", "image"))
+    camera = camera or (cams[0] if cams else None)
+    if camera not in cams:
+        raise TrainError(f"{root}: no camera {camera!r} in this LeRobot dataset (it has {', '.join(cams) or 'none'})")
+    eps = ds.meta.episodes
+    for e in episodes if episodes is not None else range(len(eps)):
+        if not 0 <= e < len(eps):
+            raise TrainError(f"{root}: no episode {e} (it has {len(eps)})")
+        lo, hi = eps["dataset_from_index"][e], eps["dataset_to_index"][e]
+        items = [ds[i] for i in range(lo, hi)]
+        frames = [(it[camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for it in items]
+        info = {"camera": camera, "robot_type": ds.meta.robot_type, "fps": ds.meta.fps,
+                "language": items[0].get("task") if items else None,
+                "timestamps": np.array([float(it["timestamp"]) for it in items])}
+        yield e, frames, info
+
+
+def is_lerobot_dataset(path: str | Path) -> bool:
+    return (Path(path) / "meta" / "info.json").is_file()
+
+
+class SkillTable:
+    """z looked up by (demo folder name, episode, frame), from ``skills extract RUN DEMOS --k-frames K``
+    run on LeRobot demo folders: the documented fast path (un-augmented z, computed once)."""
+
+    def __init__(self, paths: list[str | Path], k: int):
+        import pyarrow.parquet as pq
+
+        self.z: dict[tuple[str, str, int], np.ndarray] = {}
+        self.runs = set()
+        for path in paths:
+            try:
+                table = pq.read_table(path)
+            except Exception as exc:  # noqa: BLE001 - any unreadable file: one line naming it
+                raise TrainError(f"--skills-table {path}: not a parquet file from skills extract ({exc})") from None
+            meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+            if meta.get("k_frames") != str(k):
+                raise TrainError(f"--skills-table {path}: extracted with --k-frames {meta.get('k_frames')}, the policy "
+                                 f"uses skill_k={k}; extract again with --k-frames {k}")
+            self.runs.add(meta.get("run"))
+            cols = table.select(["source", "episode_id", "t"]).to_pydict()
+            z = np.asarray(table.column("z").combine_chunks().flatten()).reshape(len(table), -1).astype(np.float32)
+            for i, key in enumerate(zip(cols["source"], cols["episode_id"], cols["t"], strict=True)):
+                self.z[key] = z[i]
+
+    def get(self, source: str, episode: int, frames: list[int]) -> torch.Tensor:
+        try:
+            return torch.from_numpy(np.stack([self.z[(source, f"episode_{episode:06d}", t)] for t in frames]))
+        except KeyError as exc:
+            raise TrainError(f"--skills-table has no z for {source} episode {episode} frame {exc.args[0][2]}; "
+                             f"extract it from that demo folder") from None
+
+
 class DemoWindows(Dataset):
     """Every valid anchor of one or more demo datasets, in a fixed order."""
 
-    def __init__(self, roots: list[str | Path], cfg: PolicyConfig):
+    def __init__(self, roots: list[str | Path], cfg: PolicyConfig, skill_table: SkillTable | None = None):
+        self.table = skill_table
         if not roots:
             raise TrainError("--demos: give at least one LeRobot dataset")
         self.cfg = cfg
@@ -81,9 +143,19 @@ class DemoWindows(Dataset):
         item = self.sets[n][j]
         frames = item[self.cfg.camera]  # (2S, 3, H, W): observation steps, then their partners
         s = self.cfg.n_obs_steps
-        return {"image": frames[:s], "partner": frames[s:], "state": item[STATE], "action": item[ACTION],
-                "action_is_pad": item["action_is_pad"], "episode_index": item["episode_index"],
-                "frame_index": item["frame_index"], "set": n}
+        partner = frames[s:].clone()
+        pad = item[f"{self.cfg.camera}_is_pad"][:s]
+        if pad.any():  # before the episode's start lerobot repeats frame 0: its partner is frame k, as
+            first = int((~pad).nonzero()[0])  # at inference, where the first observation is repeated
+            partner[:first] = partner[first]
+        out = {"image": frames[:s], "partner": partner, "state": item[STATE], "action": item[ACTION],
+               "action_is_pad": item["action_is_pad"], "episode_index": item["episode_index"],
+               "frame_index": item["frame_index"], "set": n}
+        if self.table is not None:
+            t = int(item["frame_index"])
+            out["skill"] = self.table.get(Path(self.roots[n]).name, int(item["episode_index"]),
+                                          [max(t - i, 0) for i in reversed(range(s))])
+        return out
 
     def stats(self) -> dict[str, dict[str, list[float]]]:
         """Min and max of state and action over every dataset (lerobot's own stats.json)."""

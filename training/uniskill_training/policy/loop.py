@@ -78,19 +78,30 @@ def policy_from_state(cfg: PolicyConfig, state: dict):
 
 def train_policy(demos: list[str | Path], out: str | Path, *, skills: str | Path | None = None,
                  config: str | None = None, overrides: list[str] = (), max_steps: int | None = None,
-                 device: str | None = None, conditioning: str | None = None, progress: bool = True) -> dict:
+                 device: str | None = None, conditioning: str | None = None, skill_tables: list[str | Path] = (),
+                 progress: bool = True) -> dict:
     from torchvision.transforms import v2
     from tqdm import tqdm
 
     from uniskill_training.loop import pick_device
-    from uniskill_training.policy.data import DemoWindows, ResumableSampler
+    from uniskill_training.policy.data import DemoWindows, ResumableSampler, SkillTable
 
     out = Path(out)
     cfg = resolve_policy_config(out, config, list(overrides), max_steps, device, conditioning)
     if cfg.pretrained_backbone is None:
         log.warning("pretrained_backbone is null: the policy's ResNet-18 starts from random weights "
                     "(set pretrained_backbone=PATH to a local torchvision resnet18 .pth)")
-    data = DemoWindows(list(demos), cfg)
+    table = None
+    if skill_tables:
+        if cfg.conditioning != "skill":
+            raise TrainError("--skills-table is for skill conditioning; GCBC conditions on goal frames")
+        if cfg.augment:
+            raise TrainError("--skills-table holds un-augmented z (computed once); set augment=false, or drop "
+                             "--skills-table to redraw colour jitter every sample")
+        table = SkillTable(list(skill_tables), cfg.skill_k)
+        if skills is None and len(table.runs) == 1 and None not in table.runs:
+            skills = next(iter(table.runs))  # the ISD that made the table is the one eval must use
+    data = DemoWindows(list(demos), cfg, table)
     last = checkpoint.latest(out)
     state = checkpoint.load(last) if last is not None else None
     stats = state["stats"] if state is not None else data.stats()

@@ -142,6 +142,8 @@ class ConditionedPolicy(nn.Module):
                ACTION: self.norm_action(batch["action"]), "action_is_pad": batch["action_is_pad"]}
         if self.cfg.conditioning == "goal":
             out[GOAL] = self.norm_image(partner)
+        elif "skill" in batch:  # precomputed by skills extract (the fast path): un-augmented
+            out[SKILL] = batch["skill"]
         else:
             b, s = image.shape[:2]
             z = self.skills(image.flatten(0, 1), partner.flatten(0, 1), jitter)

@@ -32,20 +32,11 @@ class Prompt:
 def prompts(path: str | Path, camera: str, episodes: list[int] | None = None) -> Iterator[Prompt]:
     """A video file, a folder of videos, or a LeRobot dataset (its ``camera`` stream, episodes
     ``episodes`` or all)."""
-    path = Path(path)
-    if (path / "meta" / "info.json").is_file():
-        from uniskill_data.robosuite.record import import_lerobot_dataset
+    from uniskill_training.policy.data import is_lerobot_dataset, lerobot_episodes
 
-        ds = import_lerobot_dataset()(f"local/{path.name}", root=path)
-        if camera not in ds.meta.features:
-            raise TrainError(f"--prompt {path}: no camera {camera!r} in this dataset")
-        eps = ds.meta.episodes
-        chosen = episodes if episodes is not None else list(range(len(eps)))
-        for e in chosen:
-            if not 0 <= e < len(eps):
-                raise TrainError(f"--prompt {path}: no episode {e} (it has {len(eps)})")
-            lo, hi = eps["dataset_from_index"][e], eps["dataset_to_index"][e]
-            frames = [(ds[i][camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for i in range(lo, hi)]
+    path = Path(path)
+    if is_lerobot_dataset(path):
+        for e, frames, _ in lerobot_episodes(path, camera, episodes):
             yield Prompt(f"{path.name}/episode_{e}", frames)
         return
     from uniskill_data.sources.video_folder import VIDEO_EXTENSIONS
