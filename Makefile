@@ -1,5 +1,5 @@
 # The two commands of the quickstart. Each one sets everything up first (idempotent).
-.PHONY: setup demo test test-browser lock bench clean-demo
+.PHONY: setup demo test test-browser lock bench clean-demo reproduce-policy
 
 PY := .venv/bin/python
 
@@ -34,6 +34,11 @@ bench: setup
 	@$(PY) bench/build_memory.py
 	@$(PY) bench/curation_throughput.py
 	@$(PY) bench/train_throughput.py
+	@$(PY) bench/policy_throughput.py
 
 clean-demo:
 	rm -rf demo_out
+
+## The policy experiment in robosuite (CPU-sized; bench/reproduce_policy.py --full is the GPU run).
+reproduce-policy: setup
+	@$(PY) bench/reproduce_policy.py
