@@ -139,13 +139,19 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
 
 def load_config(data: dict[str, Any], overrides: list[str] = (), *, where: str = "config") -> TrainConfig:
     """Validate plain data after ``--set`` overrides; a bad key or value names its dotted path."""
+    return validate_config(TrainConfig, data, overrides, where)
+
+
+def validate_config(cls: type[BaseModel], data: dict[str, Any], overrides: list[str] = (), where: str = "config"):
+    """Any of the trainers' config models (skills, policy) from plain data and ``--set`` overrides."""
     from uniskill_data.overrides import apply_overrides
 
     data = apply_overrides(_thaw(data), list(overrides))
     try:
-        return TrainConfig.model_validate(data)
+        return cls.model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
+        problems = "; ".join(": ".join(x for x in (".".join(str(p) for p in e["loc"]), e["msg"]) if x)
+                             for e in exc.errors())
         raise TrainError(f"{where}: {problems}") from None
 
 

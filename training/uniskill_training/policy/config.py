@@ -5,9 +5,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-
-from uniskill_training.errors import TrainError
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Model(BaseModel):
@@ -78,12 +76,7 @@ class PolicyConfig(_Model):
 
 
 def load_policy_config(data: dict[str, Any], overrides: list[str] = (), *, where: str = "config") -> PolicyConfig:
-    from uniskill_data.overrides import apply_overrides
-    from uniskill_training.config import _thaw
+    """Validate plain data after ``--set`` overrides; a bad key or value names its dotted path."""
+    from uniskill_training.config import validate_config
 
-    data = apply_overrides(_thaw(data), list(overrides))
-    try:
-        return PolicyConfig.model_validate(data)
-    except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'config'}: {e['msg']}" for e in exc.errors())
-        raise TrainError(f"{where}: {problems}") from None
+    return validate_config(PolicyConfig, data, overrides, where)

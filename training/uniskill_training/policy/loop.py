@@ -21,6 +21,7 @@ import yaml
 from uniskill_training import checkpoint
 from uniskill_training.config import _diff, read_yaml
 from uniskill_training.errors import TrainError
+from uniskill_training.loop import _truncate_metrics
 from uniskill_training.policy.config import PolicyConfig, load_policy_config
 
 log = logging.getLogger(__name__)
@@ -190,10 +191,3 @@ def load_policy(path: str | Path, device: str = "cpu"):
 def _demo_env(root: str) -> dict | None:
     p = Path(root) / "meta" / "robosuite_env.json"
     return json.loads(p.read_text()) if p.is_file() else None
-
-
-def _truncate_metrics(path: Path, step: int) -> None:
-    if not path.exists():
-        return
-    rows = [line for line in path.read_text().splitlines() if line.strip() and json.loads(line)["step"] <= step]
-    path.write_text("".join(r + "\n" for r in rows))
