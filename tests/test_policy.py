@@ -165,7 +165,8 @@ def test_eval_runs_two_rollouts_and_writes_json_and_a_video(demos, tmp_path, cap
     _train(demos, tmp_path / "p", 1)
     write_video(tmp_path / "prompt.mp4", 8, fps=20, size=(32, 32))  # shorter than k = 20
     code = main(["-q", "eval", "policy", str(tmp_path / "p"), "--prompt", str(tmp_path / "prompt.mp4"),
-                 "--rollouts", "2", "--max-steps", "6", "--save-videos", str(tmp_path / "v"), "--json"])
+                 "--rollouts", "2", "--max-steps", "6", "--save-videos", str(tmp_path / "v"), "--json",
+                 "--rerun", str(tmp_path / "eval.rrd")])
     assert code == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["rollouts"] == 2 and 0.0 <= out["success_rate"] <= 1.0
@@ -175,6 +176,11 @@ def test_eval_runs_two_rollouts_and_writes_json_and_a_video(demos, tmp_path, cap
     with av.open(str(videos[0])) as c:
         frames = list(c.decode(video=0))
     assert len(frames) == 6 and (frames[0].width, frames[0].height) == (64, 32)
+    from rerun.chunk import RrdReader  # rerun's own reader
+
+    paths = {c.entity_path for c in RrdReader(tmp_path / "eval.rrd").stream()}
+    assert {"/rollouts/prompt.mp4/seed_1000000/camera", "/rollouts/prompt.mp4/seed_1000001/prompt",
+            "/rollouts/prompt.mp4/seed_1000000/outcome"} <= paths
 
 
 def test_eval_refuses_a_seed_that_made_a_demo(demos, tmp_path):

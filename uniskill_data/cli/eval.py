@@ -1,5 +1,5 @@
 """``uniskill-data eval policy POLICY --prompt VIDEO_OR_DIR [--task T] [--robot R] [--rollouts N] [--seed S]
-[--save-videos DIR] [--json]``: closed-loop robosuite rollouts of a trained policy, conditioned on a prompt."""
+[--save-videos DIR] [--rerun FILE.rrd] [--json]``: closed-loop robosuite rollouts of a trained policy, conditioned on a prompt."""
 
 from __future__ import annotations
 
@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seed of the first rollout; rollout r uses seed+r (default 1000000, never a demo seed)")
     e.add_argument("--max-steps", type=positive_int, help="control steps per rollout (default: the task's horizon)")
     e.add_argument("--save-videos", metavar="DIR", help="write each rollout beside its prompt as an MP4")
+    e.add_argument("--rerun", metavar="FILE.rrd", help="save a Rerun recording: each rollout's frames beside the prompt's")
     e.add_argument("--json", action="store_true", help="print the result as JSON")
     e.set_defaults(func=run)
 
@@ -46,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
     out = evaluate(args.policy, args.prompt, task=args.task, robot=args.robot, rollouts=args.rollouts, seed=args.seed,
                    max_steps=args.max_steps, prompt_episodes=args.prompt_episodes, save_videos=args.save_videos,
+                   rerun=args.rerun,
                    progress=not args.quiet)
     if args.json:
         print(json.dumps({k: v for k, v in out.items() if k != "episodes"} | {"episodes": out["episodes"]}))

@@ -67,7 +67,7 @@ def conditions(model, frames: list[np.ndarray], k: int) -> torch.Tensor:
 def evaluate(policy_path: str | Path, prompt: str | Path, *, task: str | None = None, robot: str | None = None,
              rollouts: int = 20, seed: int = DEFAULT_SEED, max_steps: int | None = None,
              prompt_episodes: list[int] | None = None, save_videos: str | Path | None = None,
-             progress: bool = True) -> dict:
+             rerun: str | Path | None = None, progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from uniskill_data.robosuite.catalog import TASKS
@@ -92,7 +92,8 @@ def evaluate(policy_path: str | Path, prompt: str | Path, *, task: str | None = 
     _check_seeds(state["demos"], seed, rollouts)
     horizon = max_steps or TASKS[spec.task].horizon
     env = make_env(spec)
-    results, steps_total, t_env = [], 0, 0.0
+    results, steps_total = [], 0
+    rec = _recording(rerun) if rerun is not None else None
     try:
         for p in prompts(prompt, cfg.camera, prompt_episodes):
             cond = conditions(model, p.frames, cfg.skill_k)
@@ -109,7 +110,7 @@ def evaluate(policy_path: str | Path, prompt: str | Path, *, task: str | None = 
                                          f"{model.state_min.shape[0]}: evaluate with the demos' robot")
                     c = cond[min(t, len(cond) - 1)][None]
                     action = model.act(image, s, c)[0].numpy().astype(np.float64)
-                    if save_videos is not None:
+                    if save_videos is not None or rec is not None:
                         frames.append(obs[f"{camera}_image"])
                     obs, _, _, _ = env.step(action)
                     if env._check_success():
@@ -117,11 +118,16 @@ def evaluate(policy_path: str | Path, prompt: str | Path, *, task: str | None = 
                         break
                 steps_total += t + 1
                 results.append({"prompt": p.name, "seed": seed + r, "success": success, "steps": t + 1})
+                if rec is not None:
+                    _log_rollout(rec, f"rollouts/{_safe(p.name)}/seed_{seed + r}", frames, p.frames, success)
                 if save_videos is not None:
                     _write_video(Path(save_videos) / f"{_safe(p.name)}_seed{seed + r}.mp4", frames, p.frames, spec.size)
                 bar.set_postfix(success=f"{sum(x['success'] for x in results)}/{len(results)}")
     finally:
         env.close()
+        if rec is not None:
+            rec.flush()
+            rec.disconnect()
     n = len(results)
     rate = sum(x["success"] for x in results) / n if n else 0.0
     per_prompt = {}
@@ -143,6 +149,28 @@ def _check_seeds(demos: list[str], seed: int, rollouts: int) -> None:
     if clash:
         raise TrainError(f"--seed {seed}: seeds {clash[:5]} made training demos; evaluate on unseen seeds "
                          f"(e.g. --seed {max(used) + 1})")
+
+
+def _recording(path: str | Path):
+    """A recording of its own (never rerun's global one, which would outlive the call), saved to ``path``."""
+    import rerun as rr
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream("uniskill-data-eval")
+    rec.save(str(path))
+    return rec
+
+
+def _log_rollout(rec, root: str, frames: list[np.ndarray], prompt: list[np.ndarray], success: bool) -> None:
+    """Each control step's camera frame beside the prompt frame it was conditioned on, on the
+    ``step`` timeline, and the outcome."""
+    import rerun as rr
+
+    for t, f in enumerate(frames):
+        rec.set_time("step", sequence=t)
+        rec.log(f"{root}/camera", rr.Image(f))
+        rec.log(f"{root}/prompt", rr.Image(prompt[min(t, len(prompt) - 1)]))
+    rec.log(f"{root}/outcome", rr.TextDocument("success" if success else "failure"), static=True)
 
 
 def _safe(name: str) -> str:
