@@ -33,6 +33,7 @@ class GripperProfile:
     close_steps: int
     open_steps: int
     grasp_depth: float  # how far below an object's grasp point the grip site goes (m)
+    opening: float  # free gap between the finger pads, open (m): pad centres less pad thickness, measured in robosuite 1.5
     # Jaco's fingers move a little per step for as long as the command is held, and from their
     # start half-closed would take ~100 steps to open fully and close again. Stop opening once
     # the first finger joint reaches this position (wide enough for a 4.4 cm cube).
@@ -40,11 +41,13 @@ class GripperProfile:
 
 
 GRIPPERS = {
-    "PandaGripper": GripperProfile(close_steps=10, open_steps=8, grasp_depth=0.0),
-    "RethinkGripper": GripperProfile(close_steps=10, open_steps=8, grasp_depth=0.0),
-    "Robotiq85Gripper": GripperProfile(close_steps=18, open_steps=12, grasp_depth=0.005),
-    "Robotiq140Gripper": GripperProfile(close_steps=20, open_steps=12, grasp_depth=0.005),
-    "JacoThreeFingerGripper": GripperProfile(close_steps=30, open_steps=20, grasp_depth=0.0, open_limit=0.75),
+    "PandaGripper": GripperProfile(close_steps=10, open_steps=8, grasp_depth=0.0, opening=0.078),
+    "RethinkGripper": GripperProfile(close_steps=10, open_steps=8, grasp_depth=0.0, opening=0.059),
+    "Robotiq85Gripper": GripperProfile(close_steps=18, open_steps=12, grasp_depth=0.005, opening=0.099),
+    # not measured: taken as the 85's, which it opens wider than (so the gate is never too loose)
+    "Robotiq140Gripper": GripperProfile(close_steps=20, open_steps=12, grasp_depth=0.005, opening=0.099),
+    "JacoThreeFingerGripper": GripperProfile(close_steps=30, open_steps=20, grasp_depth=0.0, open_limit=0.75,
+                                             opening=0.060),
 }
 
 
@@ -215,10 +218,18 @@ class Demonstrator:
 # --- tasks --------------------------------------------------------------------------------------
 
 
-def _grasp_and_carry(scene, grasp_point, place_point, rng, *, hover, carry_height, release_height, place_tol):
+def _grasp_and_carry(scene, grasp_point, place_point, rng, *, hover, carry_height, release_height, place_tol,
+                     width):
     """Shared pick-and-place skeleton: hover over the object, descend, close, lift, carry over
-    the place point, lower, open, retreat."""
+    the place point, lower, open, retreat.
+
+    ``width``: the object's horizontal size. Where the open fingers leave little room around it
+    (Sawyer's Rethink gripper opens 5.9 cm, the can is 5 cm wide), the hover gate is as tight as
+    that room, and the descent slower: a pad landing on the rim pushes the object away."""
     profile = scene.profile
+    room = (profile.opening - width) / 2
+    hover_tol = float(np.clip(room, 0.003, 0.008))
+    descend_speed, descend_timeout = (0.6, 50) if hover_tol >= 0.008 else (0.4, 80)
     offset = np.append(rng.uniform(-0.004, 0.004, 2), 0.0)
     grasp = lambda s: grasp_point(s) + offset - [0, 0, profile.grasp_depth]
     above_object = lambda s: grasp(s) + [0, 0, hover]
@@ -237,8 +248,9 @@ def _grasp_and_carry(scene, grasp_point, place_point, rng, *, hover, carry_heigh
         return holding.setdefault("retreat", s.eef_pos() + [0, 0, 0.08])
 
     return [
-        Phase("hover", above_object, OPEN, above(0.008, 0.03), timeout=150),
-        Phase("descend", grasp, OPEN, reached(0.006), timeout=50, speed=0.6),
+        Phase("hover", above_object, OPEN, above(hover_tol, 0.03 if hover_tol >= 0.008 else 0.02),
+              timeout=150 if hover_tol >= 0.008 else 200),
+        Phase("descend", grasp, OPEN, reached(0.006), timeout=descend_timeout, speed=descend_speed),
         Phase("close", grasp, CLOSE, wait(profile.close_steps), timeout=40),
         Phase("lift", lift_target, CLOSE, reached(0.02), timeout=60),
         Phase("carry", carry_target, CLOSE, reached(place_tol), timeout=100),
@@ -284,6 +296,7 @@ def stack(env, scene: Scene, rng: np.random.Generator) -> Demonstrator:
         carry_height=lambda s: s.body_pos(b)[2] + half_b + 2 * half_a + 0.08,
         release_height=lambda s: s.body_pos(b)[2] + half_b + half_a + 0.012 - scene.profile.grasp_depth,
         place_tol=0.008,
+        width=2 * float(env.cubeA.size[0]),
     )
     return Demonstrator(scene, phases, yaw=lambda s: _cube_yaw(s, a), rng=rng, gain=10.0 * rng.uniform(0.85, 1.15))
 
@@ -303,6 +316,7 @@ def pick_place_can(env, scene: Scene, rng: np.random.Generator) -> Demonstrator:
         carry_height=lambda s: bin_top + 0.25,
         release_height=lambda s: bin_top + 0.12,
         place_tol=0.02,
+        width=2 * float(can.horizontal_radius),
     )
     return Demonstrator(scene, phases, yaw=lambda s: s.current_yaw(), rng=rng, gain=10.0 * rng.uniform(0.85, 1.15))
 
