@@ -228,7 +228,7 @@ def _grasp_and_carry(scene, grasp_point, place_point, rng, *, hover, carry_heigh
     that room, and the descent slower: a pad landing on the rim pushes the object away."""
     profile = scene.profile
     room = (profile.opening - width) / 2
-    hover_tol = float(np.clip(room, 0.003, 0.008))
+    hover_tol = float(np.clip(room / 1.5, 0.003, 0.008))  # a third of the room left as margin
     descend_speed, descend_timeout = (0.6, 50) if hover_tol >= 0.008 else (0.4, 80)
     offset = np.append(rng.uniform(-0.004, 0.004, 2), 0.0)
     grasp = lambda s: grasp_point(s) + offset - [0, 0, profile.grasp_depth]
