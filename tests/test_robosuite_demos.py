@@ -160,3 +160,23 @@ def test_pipeline_reads_the_demos_through_the_lerobot_source(recorded):
     assert episode.language == TASKS["Lift"].instruction
     assert episode.actions.shape == (len(frames), 7)
     assert episode.state.shape == (len(frames), 16)
+
+
+@pytest.mark.timeout(300)
+def test_recording_leaves_the_process_on_normal_scheduling(tmp_path):
+    """lerobot's AV1 encoder makes its calling thread real-time (SCHED_FIFO) when run as root;
+    recording must hand the process back on the normal policy (children inherit it)."""
+    import os
+
+    from uniskill_data.robosuite.record import record_demos
+
+    record_demos("Lift", "Panda", 1, tmp_path / "d", size=32, cameras=["agentview"])
+    tasks = os.listdir("/proc/self/task")
+    assert all(os.sched_getscheduler(int(t)) == os.SCHED_OTHER for t in tasks if os.path.exists(f"/proc/self/task/{t}"))
+
+
+def test_a_size_the_av1_encoder_cannot_take_is_refused_up_front(tmp_path):
+    from uniskill_data.robosuite.record import record_demos
+
+    with pytest.raises(RobosuiteError, match="32..1024"):
+        record_demos("Lift", "Panda", 1, tmp_path / "d", size=24, cameras=["agentview"])

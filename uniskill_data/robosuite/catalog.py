@@ -71,8 +71,10 @@ def check_demo_args(task: str, robot: str, *, cameras: list[str], size: int, ren
     check_robot(robot)
     if render:
         check_cameras(cameras)
-    if size < 16 or size > 1024:
-        raise RobosuiteError(f"image size {size} is out of range; use 16..1024 pixels (--size)")
+    # lerobot's AV1 encoder (libsvtav1) dies with SIGFPE below 26 px: refuse before it can.
+    if size < 32 or size > 1024:
+        raise RobosuiteError(f"image size {size} is out of range; use 32..1024 pixels (--size; lerobot's AV1 "
+                             "encoder cannot encode smaller frames)")
     return spec
 
 

@@ -87,6 +87,21 @@ def _features(spec: EnvSpec, obs: dict) -> dict:
     return features
 
 
+def restore_normal_scheduling() -> None:
+    """libsvtav1 (lerobot's AV1 encoder, through PyAV) switches the threads that call it to
+    real-time SCHED_FIFO when run as root. Every process started afterwards inherits that, and a
+    spinning real-time child starves a small machine (it hung the test suite). Put every thread
+    of this process back on the normal policy after encoding."""
+    if not hasattr(os, "sched_setscheduler"):
+        return
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [0]:
+        try:
+            if os.sched_getscheduler(int(tid)) != os.SCHED_OTHER:
+                os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:  # a thread that ended meanwhile, or no permission: nothing to restore
+            pass
+
+
 def import_lerobot_dataset():
     """lerobot's dataset module needs its `dataset` extra (datasets, pandas, jsonlines) and
     PyAV < 16 (it uses ``av.option`` and ``Codec.descriptor``, which PyAV 16 removed)."""
@@ -164,6 +179,7 @@ def record_demos(
                 dataset.clear_episode_buffer(delete_images=True)
                 continue
             dataset.save_episode()
+            restore_normal_scheduling()
             frames += attempt.steps
             kept.append(
                 {
@@ -177,6 +193,7 @@ def record_demos(
             )
     finally:
         dataset.finalize()
+        restore_normal_scheduling()
         env.close()
     if not kept:
         shutil.rmtree(root, ignore_errors=True)
