@@ -190,6 +190,27 @@ run_build(cfg, {out!r}, workers=1, progress=False)
 """
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited; init reaps it
+
+
 def test_killed_build_leaves_no_partial_files_and_resumes_identically(tmp_path):
     from tests.fixtures.videos import write_video
 
@@ -204,8 +225,14 @@ def test_killed_build_leaves_no_partial_files_and_resumes_identically(tmp_path):
     deadline = time.time() + 60
     while time.time() < deadline and (not journal.exists() or len(journal.read_text().splitlines()) < 3):
         time.sleep(0.05)
+    workers = _children(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    # Its worker processes leave with it (they were never told to stop: they watch their parent).
+    deadline = time.time() + 20
+    while time.time() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.2)
+    assert workers and not any(_alive(p) for p in workers), f"workers {workers} outlived their killed build"
     # Nothing half-written is visible: no manifest, and every .tar is a complete journaled shard.
     assert not (out / "manifest.json").exists()
     lines = [json.loads(x) for x in journal.read_text().splitlines()]

@@ -73,6 +73,7 @@ class LimitedSpawnProcess(SpawnProcess):
 
     def run(self) -> None:
         limit_threads()
+        _exit_with_parent()
         super().run()  # returns once the pool has told this worker to stop: its results are sent
         # Skip the interpreter's teardown (numpy, cv2, FFmpeg's decoders and thread pools): it
         # is most of the 0.4-0.7 s a build waited for its worker to exit (bench/build_throughput.py
@@ -86,6 +87,21 @@ class LimitedSpawnProcess(SpawnProcess):
             except (AttributeError, OSError, ValueError):
                 pass
         os._exit(0)
+
+
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """A worker whose build was SIGKILLed is never told to stop: it holds both ends of the pool's
+    call queue, so it never reads end-of-file, and would wait forever. Leave when the parent is
+    gone (this process is re-parented, and its parent id changes)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            threading.Event().wait(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="uniskill-parent-watch", daemon=True).start()
 
 
 def spawn_context(workers: int) -> SpawnContext:
