@@ -9,6 +9,7 @@ cache hits with fresh passes, and kills land in the middle of depth inference as
 from __future__ import annotations
 
 import multiprocessing as mp
+import json
 import os
 import random
 import signal
@@ -148,4 +149,9 @@ def test_ten_kills_then_resume_give_the_uninterrupted_bytes(tmp_path, ctx):
     a, b = m.model_dump(), r.model_dump()
     assert a["report"].pop("depth")["frames"] == b["report"].pop("depth")["frames"] == r.totals.frames
     assert a == b
+    # ... and in the same order, byte for byte as written (the journal's round trip sorts keys)
+    text = {d: json.loads((d / "manifest.json").read_text()) for d in (out, ref)}
+    for d in text.values():
+        d["report"].pop("depth")
+    assert json.dumps(text[out]) == json.dumps(text[ref])
     assert not any((out / ".build" / "spool").glob("*/*"))  # no spool file left behind

@@ -361,7 +361,9 @@ def _build_locked(cfg, out, refs, listing_skips, phash, record, *, workers, engi
         tool=ToolInfo(version=__version__),
         seed=cfg.pairs.seed,
         pipeline=cfg.resolved(),
-        sources=stats.sources,
+        # Key order as a resumed build has it (the journal stores its stats with sorted keys), so an
+        # interrupted build's manifest is byte-identical to an uninterrupted one's.
+        sources=[src.model_copy(update={"extra": _sorted_keys(src.extra)}) for src in stats.sources],
         shards=[ShardEntry(**asdict(s)) for s in shards],
         totals=Totals(
             episodes=sum(s.episodes for s in shards),
@@ -395,6 +397,14 @@ def _engine(name: str, workers: int | None, spool: Path):
 
         return RayEngine(workers, spool_dir=str(spool))
     raise BuildError(f"unknown engine {name!r}; available: embedded, ray")
+
+
+def _sorted_keys(value):
+    if isinstance(value, dict):
+        return {k: _sorted_keys(value[k]) for k in sorted(value)}
+    if isinstance(value, list):
+        return [_sorted_keys(v) for v in value]
+    return value
 
 
 def _runtime(engine: str, workers: int | None, opts: dict):
