@@ -34,6 +34,10 @@ class Episode:
     ``scaled_frames``, when a source sets it, is ``frames`` with a ``SizePlan``: the decoder
     scales every frame to the plan's size itself (cheaper and sharper than resizing full-size
     RGB afterwards). Consumers ask for it through ``iter_frames(resize_to=...)``.
+
+    ``depth``, when a source has depth of its own (a simulator's z-buffer, a depth camera), is
+    like ``frames``: a fresh iterator of float32 (H, W) metric depth in metres, one map per frame,
+    aligned with the frames; 0, NaN or inf mark pixels without a value.
     """
 
     id: str
@@ -50,6 +54,7 @@ class Episode:
     source_indices: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
     scaled_frames: Callable[[SizePlan], FrameIter] | None = None
+    depth: Callable[[], Iterator[np.ndarray]] | None = None
 
     def __post_init__(self) -> None:
         ts = check_timestamps(self.timestamps, path=self.path, episode=self.id)

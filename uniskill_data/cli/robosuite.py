@@ -28,6 +28,8 @@ def register(subparsers) -> None:
     )
     demos.add_argument("--size", type=positive_int, default=128, help="square image size in pixels (default 128)")
     demos.add_argument("--max-steps", type=positive_int, default=None, help="step budget per attempt (default per task)")
+    demos.add_argument("--depth", action="store_true",
+                       help="also record each camera's metric depth as observation.depth.<camera> (uint16 mm PNG)")
     demos.add_argument("--max-attempts", type=positive_int, default=None, help="give up after this many attempts (default 3N+5)")
     demos.set_defaults(func=run_demos)
 
@@ -63,6 +65,7 @@ def run_demos(args: argparse.Namespace) -> int:
         size=args.size,
         max_steps=args.max_steps,
         max_attempts=args.max_attempts,
+        depth=args.depth,
     )
     print(
         f"{report.task} {report.robot}: {report.successes}/{report.attempts} attempts succeeded "

@@ -48,6 +48,7 @@ class EnvSpec(BaseModel):
     cameras: list[str]
     size: int
     render: bool
+    depth: bool = False  # render each camera's depth too (camera_depths)
     # robosuite samples some model parameters (e.g. Lift's cube size) from numpy's global
     # generator while it builds the model, so building is seeded too.
     model_seed: int = 0
@@ -64,6 +65,7 @@ class EnvSpec(BaseModel):
             use_camera_obs=self.render,
             use_object_obs=True,
             camera_names=list(self.cameras) if self.render else "agentview",
+            camera_depths=self.render and self.depth,
             camera_heights=self.size,
             camera_widths=self.size,
             # The scripted controller decides when an attempt ends; a soft reset keeps the
@@ -76,7 +78,8 @@ class EnvSpec(BaseModel):
 
 
 def env_spec(
-    task: str, robot: str, *, cameras: list[str], size: int, render: bool = True, model_seed: int = 0
+    task: str, robot: str, *, cameras: list[str], size: int, render: bool = True, model_seed: int = 0,
+    depth: bool = False,
 ) -> EnvSpec:
     spec = check_demo_args(task, robot, cameras=cameras, size=size, render=render)
     _import_robosuite(render)
@@ -96,6 +99,7 @@ def env_spec(
         cameras=list(cameras),
         size=size,
         render=render,
+        depth=depth,
         model_seed=model_seed,
         env_kwargs=dict(spec.env_kwargs),
     )

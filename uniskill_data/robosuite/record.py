@@ -9,6 +9,17 @@ environment and each episode's seed and start state, goes to two side files unde
   the GL backend and package versions;
 - ``meta/robosuite_episodes.jsonl``: one line per kept episode: index, seed, steps, the
   state-machine phases and the MuJoCo state right after reset.
+
+With ``depth=True`` each camera's depth is recorded too, as ``observation.depth.<camera>``: an
+``image`` feature of shape (H, W, 1), uint16 millimetres of metric z-depth (distance along the
+camera axis), marked ``info: {is_depth_map: true, depth_unit: mm}`` as lerobot 0.6.1 marks depth.
+lerobot writes single-channel uint16 images as 16-bit TIFFs embedded in the data parquet, so the
+stored value is exact to the millimetre (the rounding, at most 0.5 mm); lerobot's depth *video*
+path was not chosen because it quantises to 12-bit log codes. 65535 means "at or beyond 65.535
+m" (MuJoCo's far plane, e.g. the sky); MuJoCo never leaves a pixel without depth, so 0 never
+occurs. The metric value comes from robosuite's own ``get_real_depth_map`` on MuJoCo's
+normalised z-buffer; robosuite flips the buffer's rows with the RGB (``IMAGE_CONVENTION``
+``opencv``), so depth row 0 is the top of the picture, as in the video.
 """
 
 from __future__ import annotations
@@ -40,6 +51,9 @@ from uniskill_data.robosuite.rollout import run_attempt
 log = logging.getLogger(__name__)
 
 ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
+DEPTH_PREFIX = "observation.depth."  # + camera: uint16 mm depth image (see the module docstring)
+DEPTH_UNIT_M = 1e-3  # one stored step, in metres
+DEPTH_MAX_CODE = 65535  # "at or beyond 65.535 m"
 
 
 @dataclass(frozen=True)
@@ -82,9 +96,25 @@ def _features(spec: EnvSpec, obs: dict) -> dict:
         }
         for camera in spec.cameras
     }
+    for camera in spec.cameras if spec.depth else ():
+        features[DEPTH_PREFIX + camera] = {
+            "dtype": "image",
+            "shape": (spec.size, spec.size, 1),
+            "names": ["height", "width", "channels"],
+            "info": {"is_depth_map": True, "depth_unit": "mm"},
+        }
     features["observation.state"] = {"dtype": "float32", "shape": (len(state_names),), "names": state_names}
     features["action"] = {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": ACTION_NAMES}
     return features
+
+
+def depth_mm(sim, zbuffer: np.ndarray) -> np.ndarray:
+    """MuJoCo's normalised z-buffer (H, W, 1) in [0, 1] -> uint16 millimetres (H, W, 1), through
+    robosuite's own conversion (near and far planes from the model's extent)."""
+    from robosuite.utils.camera_utils import get_real_depth_map
+
+    metres = get_real_depth_map(sim, np.asarray(zbuffer, dtype=np.float64))
+    return np.clip(np.rint(metres / DEPTH_UNIT_M), 0, DEPTH_MAX_CODE).astype(np.uint16).reshape(zbuffer.shape[:2] + (1,))
 
 
 def import_lerobot_dataset():
@@ -113,9 +143,11 @@ def record_demos(
     size: int = 128,
     max_steps: int | None = None,
     max_attempts: int | None = None,
+    depth: bool = False,
 ) -> DemoReport:
     """Run seeded scripted attempts until ``episodes`` succeed (or ``max_attempts``, default
-    3 x episodes + 5, run out) and write the successful ones to a LeRobot dataset at ``out``."""
+    3 x episodes + 5, run out) and write the successful ones to a LeRobot dataset at ``out``.
+    ``depth``: also record each camera's metric depth (``observation.depth.<camera>``)."""
     root = Path(out)
     # Everything checkable is checked before lerobot and robosuite are imported (seconds).
     check_demo_args(task, robot, cameras=list(cameras), size=size)
@@ -124,7 +156,8 @@ def record_demos(
     check_demo_out(root)
     LeRobotDataset = import_lerobot_dataset()
     os.environ.setdefault("SVT_LOG", "1")  # libsvtav1 (lerobot's encoder) prints its config otherwise
-    spec = env_spec(task, robot, cameras=list(cameras), size=size, render=True, model_seed=seed)
+    spec = env_spec(task, robot, cameras=list(cameras), size=size, render=True, model_seed=seed,
+                    depth=depth)
     instruction = TASKS[task].instruction
     max_steps = max_steps or TASKS[task].horizon
     max_attempts = max_attempts or 3 * episodes + 5
@@ -144,6 +177,8 @@ def record_demos(
 
     def add(obs: dict, action: np.ndarray) -> None:
         frame = {f"observation.images.{c}": obs[f"{c}_image"] for c in spec.cameras}
+        for c in spec.cameras if spec.depth else ():
+            frame[DEPTH_PREFIX + c] = depth_mm(env.sim, obs[f"{c}_depth"])
         frame["observation.state"] = state_vector(obs)
         frame["action"] = action.astype(np.float32)
         frame["task"] = instruction

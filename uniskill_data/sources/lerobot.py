@@ -39,6 +39,12 @@ Timestamps are the parquet ``timestamp`` column, made relative to the episode's 
 while decoding, every video frame's time must match ``from_timestamp + timestamp`` within
 ``tolerance_s`` (lerobot's own default, 1e-4 s), otherwise SourceError names the episode.
 Language is the episode's task(s); ``observation.state`` and ``action`` become state and actions.
+
+Depth: a camera ``observation.images.<cam>`` whose dataset also has an ``image`` feature
+``observation.depth.<cam>`` marked ``info.is_depth_map`` (what ``robosuite-demos --depth`` writes)
+gets ``Episode.depth``: that column of the episode's parquet rows, in frame order (the rows are
+sorted by ``frame_index`` like the video's frames), each 16-bit image decoded with cv2 and
+scaled by ``info.depth_unit`` (``mm`` or ``m``) to metres. A stored 0 is "no value".
 """
 
 from __future__ import annotations
@@ -65,6 +71,8 @@ from uniskill_data.stages.limits import PixelLimited
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
+DEPTH_PREFIX = "observation.depth."  # + the camera's last name part
+_DEPTH_UNITS = {"mm": 1e-3, "m": 1.0}
 log = logging.getLogger(__name__)
 
 
@@ -461,6 +469,58 @@ class LeRobotSource(Source):
             if sum(k == cam or k.rsplit(".", 1)[-1] == cam for k in keys) != 1:
                 yield "cameras", f"camera {cam!r} is not one video key of this dataset (video keys: {', '.join(keys) or 'none'})"
 
+    @cached_property
+    def _features(self) -> dict:
+        try:
+            return dict(_read_json(self.root / "meta" / "info.json").get("features") or {})
+        except (SourceError, AttributeError):
+            return {}
+
+    def depth_key(self, video_key: str) -> str | None:
+        """The depth feature recorded with a camera (``observation.depth.<cam>``), if any."""
+        key = DEPTH_PREFIX + video_key.rsplit(".", 1)[-1]
+        ft = self._features.get(key) or {}
+        return key if ft.get("dtype") == "image" and (ft.get("info") or {}).get("is_depth_map") else None
+
+    def has_depth(self) -> tuple[bool, str]:
+        """Whether every selected camera has a recorded depth feature; else what is missing."""
+        keys = [k for k, ft in self._features.items() if ft.get("dtype") == "video"]
+        wanted = [k for k in keys if self.options.cameras is None
+                  or any(k == c or k.rsplit(".", 1)[-1] == c for c in self.options.cameras)]
+        lacking = [k for k in wanted if self.depth_key(k) is None]
+        if not wanted or lacking:
+            return False, (f"{self.root / 'meta' / 'info.json'} has no depth feature "
+                           f"({', '.join(DEPTH_PREFIX + k.rsplit('.', 1)[-1] for k in lacking or ['<camera>'])}, "
+                           "an image feature with info.is_depth_map) for camera(s) "
+                           f"{', '.join(lacking) or 'none'}; record it with `robosuite-demos --depth`")
+        return True, ""
+
+    def _depth_maps(self, meta: _EpisodeMeta, key: str, eid: str) -> Iterator[np.ndarray]:
+        """The episode's depth images, in frame order, as float32 metres."""
+        import cv2
+        import pyarrow.parquet as pq
+
+        unit = (self._features[key].get("info") or {}).get("depth_unit", "mm")
+        if unit not in _DEPTH_UNITS:
+            raise SourceError(f"{key}: depth_unit {unit!r} is not one of {sorted(_DEPTH_UNITS)}",
+                              path=str(self.root / "meta" / "info.json"), episode=eid)
+        filters = [("episode_index", "=", meta.index)] if self.dataset.version.startswith("v3.") else None
+        try:
+            table = pq.read_table(meta.data_file, columns=["frame_index", key], filters=filters)
+        except Exception as exc:
+            raise SourceError(f"cannot read {key}: {exc}", path=str(meta.data_file), episode=eid) from None
+        order = np.argsort(table.column("frame_index").to_numpy(), kind="stable")
+        cells = table.column(key).to_pylist()
+        scale = np.float32(_DEPTH_UNITS[unit])
+        for n, i in enumerate(order):
+            blob = (cells[i] or {}).get("bytes")
+            arr = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_UNCHANGED) if blob else None
+            if arr is None or arr.dtype not in (np.uint16, np.float32) or arr.squeeze().ndim != 2:
+                got = "no image" if arr is None else f"{arr.dtype} {arr.shape}"
+                raise SourceError(f"{key} of frame {n} is not a single-channel 16-bit or float depth image ({got})",
+                                  path=str(meta.data_file), episode=eid)
+            yield arr.squeeze().astype(np.float32) * scale
+
     @staticmethod
     def episode_id(index: int, video_key: str) -> str:
         return f"episode_{index:06d}/{video_key}"
@@ -544,6 +604,7 @@ class LeRobotSource(Source):
         tasks = list(meta.tasks)
         frames = PixelLimited(lambda max_pixels: decode_span(video, expected, span_end_s=to_s, tolerance_s=tol,
                                                              episode=eid, max_pixels=max_pixels))
+        depth_key = self.depth_key(cam)
         return Episode(
             id=eid,
             source=self.label,
@@ -559,6 +620,7 @@ class LeRobotSource(Source):
             actions=rows.get(ACTION_KEY),
             state=rows.get(STATE_KEY),
             source_indices=rows["frame_index"],
+            depth=(lambda: self._depth_maps(meta, depth_key, eid)) if depth_key else None,
             extra={
                 "episode_index": meta.index,
                 "codebase_version": ds.version,
