@@ -99,3 +99,36 @@ def test_a_dataset_without_depth_says_so(tmp_path):
     (tmp_path / "meta" / "info.json").write_text(json.dumps({"features": features}))
     ok, why = LeRobotSource(LeRobotOptions(path=str(tmp_path), embodiment="panda")).has_depth()
     assert not ok and f"observation.depth.{CAMERA}" in why and "--depth" in why
+
+
+@pytest.mark.timeout(300)
+def test_build_from_source_stores_robosuites_inverse_depth(recorded, tmp_path):
+    """``depth: {from: source}`` end to end: the shards' depth PNGs are min-max 1/z of robosuite's
+    own depth (the replay reference), at the recorded size; the manifest names the provider."""
+    from uniskill_data.build import run_build
+    from uniskill_data.config import load_pipeline
+    from uniskill_data.loader import PairDataset
+    from uniskill_data.stages.depth import PNG16_MAX_ERROR
+
+    cfg = load_pipeline(data={
+        "sources": [{"kind": "lerobot", "name": "lift", "path": str(recorded.root), "embodiment": "panda"}],
+        "frames": {"size": SIZE, "format": "png"},
+        "pairs": {"sliding": True, "k_frames": 1},
+        "depth": {"from": "source"},
+    })
+    manifest = run_build(cfg, tmp_path / "out", workers=1, progress=False)
+    assert manifest.report.depth == {"frames": recorded.frames, "computed": 0, "cache_hits": 0}
+    assert manifest.sources[0].extra["depth"]["provider"] == "source"
+    ref = _reference_depth(recorded.root)
+    seen = 0
+    for pair in PairDataset(tmp_path / "out", mode="fixed"):
+        t = int(pair["t"])
+        inv = 1.0 / ref[t]
+        expected = (inv - inv.min()) / (inv.max() - inv.min())
+        # Rounding z to mm moves 1/z by at most 0.5e-3 / z_min^2; min-max divides that by the span
+        # of 1/z, and it can reach the value and both ends of the range (3x). A flipped, shifted
+        # or non-inverted map is off by tenths.
+        tol = 3 * 0.5e-3 / ref[t].min() ** 2 / (inv.max() - inv.min()) + PNG16_MAX_ERROR
+        assert np.abs(pair["depth_t"].numpy() - expected).max() < tol, f"frame {t}"
+        seen += 1
+    assert seen == manifest.totals.pairs >= recorded.frames - 1

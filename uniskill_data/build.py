@@ -345,7 +345,7 @@ def _engine(name: str, workers: int | None, spool: Path):
 
 def _depth_stage(cfg: PipelineConfig, cache_dir, spool: Path):
     depth_cfg = getattr(cfg, "depth", None)
-    if depth_cfg is None:
+    if depth_cfg is None or depth_cfg.from_ == "source":  # source depth is stored by the encoder (depth_source.py)
         return None
     from uniskill_data.stages.depth import DepthStage
 

@@ -42,8 +42,10 @@ class EpisodeTask:
 
     def __init__(self, cfg: PipelineConfig, spool_dir: str | Path | None = None):
         self.sources = make_sources(cfg)
+        from_source = cfg.depth is not None and cfg.depth.from_ == "source"
         self.encoders = [
-            curated(EncodeEpisode(cfg.frames, cfg.pairs_for(o), kind=o.kind), cfg) for o in cfg.sources
+            curated(EncodeEpisode(cfg.frames, cfg.pairs_for(o), kind=o.kind, source_depth=from_source), cfg)
+            for o in cfg.sources
         ]
         self.spool_dir = Path(spool_dir) if spool_dir is not None else None
 

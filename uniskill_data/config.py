@@ -113,11 +113,17 @@ DEPTH_HF_REPO = "depth-anything/Depth-Anything-V2-Small-hf"
 
 
 class DepthConfig(BaseModel):
-    """Pipeline key ``depth:``. Without it, no depth is computed."""
+    """Pipeline key ``depth:``. Without it, no depth is computed. ``from: model`` (the default)
+    runs Depth-Anything-V2 on every stored frame; ``from: source`` stores the depth the source
+    itself recorded (``stages/depth_source.py``), in the same form, and needs no model."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, serialize_by_alias=True)
 
-    model: Path = Field(description=f"Local directory with a transformers checkpoint of {DEPTH_HF_REPO}.")
+    from_: Literal["model", "source"] = Field(
+        default="model", alias="from",
+        description="model: Depth-Anything-V2 (depth.model); source: the source's own recorded depth.")
+    model: Path | None = Field(
+        default=None, description=f"Local directory with a transformers checkpoint of {DEPTH_HF_REPO} (from: model).")
     resolution: int = Field(default=518, ge=14, le=2044, description="Model input size, a multiple of 14.")
     batch_size: int = Field(default=8, ge=1, le=4096, description="Frames per forward pass (across episodes).")
     device: str = Field(default="auto", description="auto (cuda if available, else cpu), cpu, cuda, cuda:N, mps.")
@@ -150,6 +156,13 @@ class DepthConfig(BaseModel):
         if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
             raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
         return v
+
+    @model_validator(mode="after")
+    def _model_given(self) -> DepthConfig:
+        if self.from_ == "model" and self.model is None:
+            raise ValueError("depth.model is required with depth.from: model (a local Depth-Anything-V2 "
+                             "checkpoint folder); or set depth.from: source to store the source's own depth")
+        return self
 
 
 class PipelineConfig(_Strict):

@@ -18,6 +18,10 @@ def find_problems(cfg: PipelineConfig) -> list[str]:
         source = source_class(options.kind)(options, i)
         for key, message in source.check():
             problems.append(f"sources[{i}].{key} ({options.label}): {message}")
+        if cfg.depth is not None and cfg.depth.from_ == "source":
+            has, why = source.has_depth()
+            if not has:
+                problems.append(f"sources[{i}] ({options.label}): depth.from is source, but {why}")
     return problems
 
 

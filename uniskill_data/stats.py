@@ -50,7 +50,8 @@ class BuildStats:
         depth = meta.get("depth")
         if depth and depth.get("frames"):
             # The raw (pre-normalisation) model output range: degenerate inputs show up here.
-            d = s.extra.setdefault("depth", {"raw_min": depth["raw_min"], "raw_max": depth["raw_max"], "flat_frames": 0})
+            d = s.extra.setdefault("depth", {"provider": depth.get("provider", "model"), "raw_min": depth["raw_min"],
+                                             "raw_max": depth["raw_max"], "flat_frames": 0})
             d["raw_min"] = min(d["raw_min"], depth["raw_min"])
             d["raw_max"] = max(d["raw_max"], depth["raw_max"])
             d["flat_frames"] += int(depth.get("flat_frames", 0))

@@ -153,6 +153,12 @@ class Source(ABC):
         if not self.root.exists():
             yield "path", f"{self.root} does not exist"
 
+    def has_depth(self) -> tuple[bool, str]:
+        """Whether this source yields ``Episode.depth`` (``depth: {from: source}``), and if not, why.
+        Sources that read recorded depth override it; the rest say they do not yet."""
+        return False, (f"the {self.kind} source does not read recorded depth (yet); depth.from: source supports "
+                       "lerobot datasets with observation.depth.<camera> (robosuite-demos --depth)")
+
     @abstractmethod
     def list_episodes(self) -> Iterator[EpisodeRef | Skipped]:
         """Every episode of the dataset, in a deterministic order."""

@@ -36,6 +36,7 @@ class EncodeEpisode:
     frames: FramesConfig
     pairs: PairsConfig
     kind: str = ""
+    source_depth: bool = False  # depth.from: source: store the episode's own depth (stages/depth_source.py)
 
     def __call__(self, episode: Episode, key: str, sink=None) -> EpisodeSample:
         """``sink``: where encoded frames go (anything with ``append``/``len``; the build passes a
@@ -81,4 +82,9 @@ class EncodeEpisode:
             arrays["actions"] = np.asarray(episode.actions)
         if episode.state is not None:
             arrays["state"] = np.asarray(episode.state)
-        return EpisodeSample(key=key, meta=meta, frames=blobs, frame_ext=fmt, arrays=arrays)
+        sample = EpisodeSample(key=key, meta=meta, frames=blobs, frame_ext=fmt, arrays=arrays)
+        if self.source_depth:
+            from uniskill_data.stages.depth_source import attach, source_depth_members
+
+            attach(sample, *source_depth_members(episode, transform))
+        return sample
