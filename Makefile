@@ -1,5 +1,5 @@
 # The two commands of the quickstart. Each one sets everything up first (idempotent).
-.PHONY: setup demo test test-browser lock bench clean-demo
+.PHONY: setup demo test test-browser lock bench clean-demo reproduce-skills
 
 PY := .venv/bin/python
 
@@ -34,6 +34,11 @@ bench: setup
 	@$(PY) bench/build_memory.py
 	@$(PY) bench/curation_throughput.py
 	@$(PY) bench/train_throughput.py
+
+## The skill-model proof on robosuite (README "The proof"): demos, build, two trainings, evaluation.
+REPRO_OUT ?= reproduce_skills_out
+reproduce-skills: setup
+	@$(PY) bench/reproduce_skills.py --out $(REPRO_OUT)
 
 clean-demo:
 	rm -rf demo_out

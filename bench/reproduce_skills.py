@@ -153,6 +153,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--quick", action="store_true", help="a smoke run: 2 arms, 3 episodes, 10 steps")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="extra trainer --set")
+    ap.add_argument("--until", choices=["demos", "build", "train", "eval"], default="eval", help="stop after this stage")
     args = ap.parse_args()
     arms = ARMS[:2] if args.quick else ARMS
     if args.quick:
@@ -166,6 +167,8 @@ def main() -> None:
     say(f"1/4 demos: {len(jobs)} datasets x {args.episodes} episodes at {args.size} px, with depth")
     recorded = demos(out / "demos", jobs, args.episodes, args.size)
     timings["demos_s"] = time.perf_counter() - t0
+    if args.until == "demos":
+        return log_timings(out, timings)
 
     say("2/4 build: train and held-out manifests, depth: {from: source}")
     t1 = time.perf_counter()
@@ -173,6 +176,8 @@ def main() -> None:
     train_ds = build(out / "demos", out / "ds_train", jobs, list(range(n_train)), args.size)
     held_ds = build(out / "demos", out / "ds_heldout", jobs, list(range(n_train, args.episodes)), args.size)
     timings["build_s"] = time.perf_counter() - t1
+    if args.until == "build":
+        return log_timings(out, timings)
 
     say(f"3/4 train: skills_tiny, {args.steps} steps, isd.depth true and false side by side")
     t2 = time.perf_counter()
@@ -186,6 +191,8 @@ def main() -> None:
                             "--max-steps", str(args.steps), "--device", "cpu")
                   for name, run in runs.items()}, out / "logs", env)
     timings["train_s"] = time.perf_counter() - t2
+    if args.until == "train":
+        return log_timings(out, timings)
 
     say("4/4 eval: extract z on the held-out episodes, K-means by task and robot, FSD vs copy")
     t3 = time.perf_counter()
@@ -209,13 +216,21 @@ def main() -> None:
         fsd = json.loads(fsd_log[fsd_log.index("{"):])
         results["runs"][name] = {"train": train_metrics(run), "skills": skill_scores(out / f"z_{name}.parquet", robot_tasks),
                                  "fsd": fsd}
-        plot(out / f"z_{name}.parquet", out / f"tsne_{name}.png", label="language")
+        plot(out / f"z_{name}.parquet", out / f"tsne_{name}.png", label="language", max_points=1000)
     timings["eval_s"] = time.perf_counter() - t3
     timings["total_s"] = time.perf_counter() - t0
     results["timings"] = timings
+    results["invocations"] = log_timings(out, timings)
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     say(f"results: {out / 'results.json'}")
     print(table(results))
+
+
+def log_timings(out: Path, timings: dict) -> list[dict]:
+    """Each invocation's stage times, appended: a resumed proof reports every run it took."""
+    with open(out / "timings.jsonl", "a") as f:
+        f.write(json.dumps({"at": time.strftime("%Y-%m-%dT%H:%M:%S"), **timings}) + "\n")
+    return [json.loads(x) for x in (out / "timings.jsonl").read_text().splitlines() if x.strip()]
 
 
 def table(r: dict) -> str:
@@ -228,9 +243,9 @@ def table(r: dict) -> str:
             f"{t['episode_mean']['accuracy']:.3f} | {t['per_frame']['chance']:.3f} | "
             f"{rb['per_frame']['accuracy']:.3f} / {rb['episode_mean']['accuracy']:.3f} | {rb['per_frame']['chance']:.3f} | "
             f"{f['fsd']['psnr']:.2f} | {f['copy_baseline']['psnr']:.2f} | {tr.get('steps')} | {100 * tr.get('data_wait', 0):.1f} % |")
-    tm = r["timings"]
-    lines.append(f"\nwall time {tm['total_s'] / 60:.1f} min (demos {tm['demos_s'] / 60:.1f}, build {tm['build_s'] / 60:.1f}, "
-                 f"train {tm['train_s'] / 60:.1f}, eval {tm['eval_s'] / 60:.1f})")
+    for tm in r["invocations"]:
+        parts = ", ".join(f"{k[:-2]} {v / 60:.1f}" for k, v in tm.items() if k.endswith("_s") and k != "total_s")
+        lines.append(f"\ninvocation at {tm['at']}: {parts} min")
     return "\n".join(lines)
 
 
