@@ -153,6 +153,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--quick", action="store_true", help="a smoke run: 2 arms, 3 episodes, 10 steps")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="extra trainer --set")
+    ap.add_argument("--plan", default=None, help="only these TASK:ROBOT datasets, comma-separated (development)")
     ap.add_argument("--until", choices=["demos", "build", "train", "eval"], default="eval", help="stop after this stage")
     args = ap.parse_args()
     arms = ARMS[:2] if args.quick else ARMS
@@ -160,7 +161,7 @@ def main() -> None:
         args.episodes, args.heldout, args.steps = 3, 1, 10
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    jobs = plan(arms)
+    jobs = plan(arms) if not args.plan else [tuple(x.split(":")) for x in args.plan.split(",")]
     t0 = time.perf_counter()
     timings = {}
 

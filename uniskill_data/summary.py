@@ -114,7 +114,10 @@ def summarize(m: Manifest, directory: str | Path) -> str:
         lines.append(f"\nwarning: no episodes from {', '.join(empty)} (see the skipped inputs below)")
     if m.report.depth:
         d = m.report.depth
-        lines.append(f"\ndepth     {d.get('frames', 0)} frames: {d.get('computed', 0)} computed, {d.get('cache_hits', 0)} cache hits")
+        if (m.pipeline.get("depth") or {}).get("from") == "source":
+            lines.append(f"\ndepth     {d.get('frames', 0)} frames, from the sources' own depth (no model)")
+        else:
+            lines.append(f"\ndepth     {d.get('frames', 0)} frames: {d.get('computed', 0)} computed, {d.get('cache_hits', 0)} cache hits")
     if m.report.skipped:
         lines += _skip_lines(m)
     return "\n".join(lines)
