@@ -1,5 +1,5 @@
 # The two commands of the quickstart. Each one sets everything up first (idempotent).
-.PHONY: setup demo test test-browser lock bench clean-demo reproduce-policy
+.PHONY: setup demo test test-browser lock bench clean-demo reproduce-skills reproduce-policy
 
 PY := .venv/bin/python
 
@@ -36,6 +36,11 @@ bench: setup
 	@$(PY) bench/curation_throughput.py
 	@$(PY) bench/train_throughput.py
 	@$(PY) bench/policy_throughput.py
+
+## The skill-model proof on robosuite (README "The proof"): demos, build, two trainings, evaluation.
+REPRO_OUT ?= reproduce_skills_out
+reproduce-skills: setup
+	@$(PY) bench/reproduce_skills.py --out $(REPRO_OUT)
 
 clean-demo:
 	rm -rf demo_out

@@ -426,7 +426,9 @@ def _model_stages(cfg: PipelineConfig, cache_dir, spool: Path, engine: str = "em
     forward passes run on a pool of actors (engines/ray_depth.py); latents run in the driver."""
     stages = []
     try:
-        if getattr(cfg, "depth", None) is not None:
+        # Source depth (depth.from: source) is stored by the encoder in the worker
+        # (stages/depth_source.py): no model, no cache, no stage here.
+        if getattr(cfg, "depth", None) is not None and cfg.depth.from_ != "source":
             if engine == "ray":
                 from uniskill_data.engines.ray_depth import RayDepthStage
 
