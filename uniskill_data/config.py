@@ -112,6 +112,17 @@ class ShardsConfig(_Strict):
 DEPTH_HF_REPO = "depth-anything/Depth-Anything-V2-Small-hf"
 
 
+def _expand_user(v: Any) -> Any:
+    """A model path as given, with ``~`` expanded (shared by the per-frame model configs)."""
+    return Path(v).expanduser() if isinstance(v, str | Path) else v
+
+
+def _check_device(v: str) -> str:
+    if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
+        raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
+    return v
+
+
 class DepthConfig(BaseModel):
     """Pipeline key ``depth:``. Without it, no depth is computed. ``from: model`` (the default)
     runs Depth-Anything-V2 on every stored frame; ``from: source`` stores the depth the source
@@ -137,10 +148,7 @@ class DepthConfig(BaseModel):
         "cores: torch's threads stall each other when oversubscribed.",
     )
 
-    @field_validator("model", mode="before")
-    @classmethod
-    def _expand(cls, v: Any) -> Any:
-        return Path(v).expanduser() if isinstance(v, str | Path) else v
+    _expand = field_validator("model", mode="before")(staticmethod(_expand_user))
 
     @field_validator("resolution")
     @classmethod
@@ -150,12 +158,7 @@ class DepthConfig(BaseModel):
             raise ValueError(f"must be a multiple of 14 (the ViT patch size), got {v}; use {max(lo, 14)} or {hi}")
         return v
 
-    @field_validator("device")
-    @classmethod
-    def _device(cls, v: str) -> str:
-        if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
-            raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
-        return v
+    _device = field_validator("device")(staticmethod(_check_device))
 
     @model_validator(mode="after")
     def _model_given(self) -> DepthConfig:
@@ -184,10 +187,7 @@ class LatentsConfig(_Strict):
         default="fp32", description="Compute dtype of the encoder (fp32: the VAE's fp16 overflows on some inputs).")
     threads: int | None = Field(default=None, ge=1, le=1024, description="CPU inference threads (default: all cores).")
 
-    @field_validator("model", mode="before")
-    @classmethod
-    def _expand(cls, v: Any) -> Any:
-        return Path(v).expanduser() if isinstance(v, str | Path) else v
+    _expand = field_validator("model", mode="before")(staticmethod(_expand_user))
 
     @field_validator("resolution")
     @classmethod
@@ -196,12 +196,7 @@ class LatentsConfig(_Strict):
             raise ValueError(f"must be a multiple of 8 (the VAE downsamples by 8), got {v}; use {max(8, v // 8 * 8)} or {v // 8 * 8 + 8}")
         return v
 
-    @field_validator("device")
-    @classmethod
-    def _device(cls, v: str) -> str:
-        if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v):
-            raise ValueError(f"must be auto, cpu, cuda, cuda:N or mps, got {v!r}")
-        return v
+    _device = field_validator("device")(staticmethod(_check_device))
 
 
 class PipelineConfig(_Strict):

@@ -20,6 +20,15 @@ def latest(run: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def load_latest(run: Path, train_command: str) -> dict:
+    """The latest checkpoint of a finished or running training, or a clear error saying how to make one."""
+    run = Path(run)
+    last = latest(run)
+    if last is None:
+        raise TrainError(f"{run}: no checkpoint in {run / 'checkpoints'}; train first (uniskill-data {train_command})")
+    return load(last)
+
+
 def save(run: Path, step: int, state: dict, keep: int) -> Path:
     d = ckpt_dir(run)
     d.mkdir(parents=True, exist_ok=True)

@@ -23,12 +23,10 @@ def load_model(run: str | Path, device: str = "cpu"):
     from uniskill_training.model import SkillModel
 
     run = Path(run)
-    last = checkpoint.latest(run)
-    if last is None:
-        raise TrainError(f"{run}: no checkpoint in {run / 'checkpoints'}; train first (uniskill-data train skills)")
+    state = checkpoint.load_latest(run, "train skills")
     cfg = load_config(read_yaml(run / "config.yaml"), where=str(run / "config.yaml"))
     model = SkillModel(cfg.model_copy(update={"init": "random"}))
-    model.load_state_dict(checkpoint.load(last)["model"])
+    model.load_state_dict(state["model"])
     return model.to(device).eval(), cfg
 
 

@@ -37,10 +37,7 @@ def load_isd(run: str | Path, device: str = "cpu"):
     from uniskill_training.isd import ISD
 
     run = Path(run)
-    last = checkpoint.latest(run)
-    if last is None:
-        raise TrainError(f"{run}: no checkpoint in {run / 'checkpoints'}; train first (uniskill-data train skills)")
-    state = checkpoint.load(last)
+    state = checkpoint.load_latest(run, "train skills")
     cfg = load_config(read_yaml(run / "config.yaml"), where=str(run / "config.yaml"))
     isd = ISD(cfg.isd, cfg.data.image_size)
     isd.load_state_dict({k[len("isd."):]: v for k, v in state["model"].items() if k.startswith("isd.")})

@@ -179,11 +179,7 @@ def train_policy(demos: list[str | Path], out: str | Path, *, skills: str | Path
 
 def load_policy(path: str | Path, device: str = "cpu"):
     """The trained policy of POLICY's latest checkpoint (ISD included), in eval mode, and the checkpoint."""
-    path = Path(path)
-    last = checkpoint.latest(path)
-    if last is None:
-        raise TrainError(f"{path}: no checkpoint in {path / 'checkpoints'}; train first (uniskill-data train policy)")
-    state = checkpoint.load(last)
+    state = checkpoint.load_latest(Path(path), "train policy")
     cfg = PolicyConfig.model_validate(state["config"])
     return policy_from_state(cfg, state).to(device).eval(), state
 
