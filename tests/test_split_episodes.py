@@ -113,3 +113,21 @@ def test_a_shard_closes_only_between_episodes_so_a_resume_loses_no_shot(clip, tm
     run_build(cfg, part, workers=1, progress=False)
     for rel in ["manifest.json", "shards/shard-000000.tar", "shards/shard-000001.tar"]:
         assert (part / rel).read_bytes() == (tmp_path / "full" / rel).read_bytes(), rel
+
+
+@pytest.mark.timeout(600)
+def test_split_episodes_with_write_rejects_give_each_shot_its_own_reject_indices(clip, tmp_path):
+    """The example rejects a shot carries index its own stored frames (they were the whole
+    episode's, and inspect read past the shot's end); inspect logs them without error."""
+    from uniskill_data.cli import main
+
+    out = tmp_path / "ds"
+    run_build(pipeline(clip, filters={"scene_cut": {"split_episodes": True}, "write_rejects": True}), out,
+              workers=1, progress=False)
+    _, eps = episodes(out)
+    for ep in eps:
+        n = len(ep.frames)
+        for reason, items in (ep.meta["filters"].get("rejects") or {}).items():
+            for x in items:
+                assert all(0 <= v < n for v in ([x] if isinstance(x, int) else x)), (ep.meta["episode_id"], reason, x)
+    assert main(["-q", "inspect", str(out), "--save", str(tmp_path / "v.rrd")]) == 0

@@ -27,6 +27,18 @@ def _frames(frames, a: int, b: int, owner: bool):
     return list(frames[a:b])
 
 
+def _rejects_within(rejects: dict[str, list], a: int, b: int) -> dict[str, list]:
+    """The example rejects that lie inside frames [a, b), shifted to the shot's own indices: a
+    frame index, or a pair [t, j] with both ends inside (a pair across a cut belongs to no shot)."""
+    out: dict[str, list] = {}
+    for reason, items in rejects.items():
+        kept = [x - a if isinstance(x, int) else [x[0] - a, x[1] - a]
+                for x in items if (a <= x < b if isinstance(x, int) else a <= x[0] and x[1] < b)]
+        if kept:
+            out[reason] = kept
+    return out
+
+
 def split_sample(sample: EpisodeSample) -> list[EpisodeSample | dict]:
     """The sample itself when it has no plan; else its shots, in frame order, each a sample, or a
     dict {episode, reason} for a shot with no pair (a skip to report)."""
@@ -53,7 +65,9 @@ def split_sample(sample: EpisodeSample) -> list[EpisodeSample | dict]:
         )
         mf = {"bad": [x - a for x in f["bad"] if a <= x < b], "cuts": [], "static": f.get("static")}
         if i == first_kept:  # the episode's own facts, once
-            mf.update({k: f[k] for k in ("counts", "phash", "rejects") if k in f})
+            mf.update({k: f[k] for k in ("counts", "phash") if k in f})
+        if "rejects" in f:  # in this shot's own frame indices, like "bad"
+            mf["rejects"] = _rejects_within(f["rejects"], a, b)
         m["filters"] = mf
         arrays = {k: (v[a:b] if len(v) == n else v) for k, v in sample.arrays.items()}
         out.append(EpisodeSample(
